@@ -1,0 +1,83 @@
+"""Configs: YAML files merged over defaults, with `key.sub=value` overrides (YAML-parsed). Unknown keys
+are an error, so a typo never silently trains the wrong model."""
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import yaml
+
+from .model.matcher import default_conf as model_default_conf
+
+DEFAULT_CONFIG = {
+    "model": dict(model_default_conf),
+    "data": {
+        "train": None,           # h5 pair files (set by --data / --val)
+        "val": None,
+        "max_train_pairs": None,
+        "val_pairs": 200,        # pairs used for the periodic validation
+    },
+    "train": {
+        "seed": 0,
+        "epochs": 10,
+        "max_steps": None,       # stop early (the schedule still spans `epochs`, unless schedule_steps)
+        "schedule_steps": None,  # length of the lr schedule in steps (default: epochs * steps per epoch)
+        "batch_size": 8,
+        "optimizer": "adamw",
+        "lr": 1.0e-4,
+        "weight_decay": 0.01,
+        "warmup_epochs": 1.0,
+        "warmup_steps": None,    # overrides warmup_epochs
+        "schedule": "cosine",    # cosine | constant
+        "min_lr_ratio": 0.0,
+        "grad_clip": 1.0,
+        "log_every": 10,
+        "val_every": 500,
+        "checkpoint_every": 100,
+        "num_threads": None,     # torch intra-op threads (None: torch's default)
+        "bf16": False,           # CUDA autocast
+        "compile": False,        # torch.compile (CUDA)
+        "device": "auto",
+    },
+}
+
+
+def merge(base: dict, update: dict, path: str = "") -> dict:
+    """Recursive merge; keys absent from `base` are an error (except under free-form dicts)."""
+    out = copy.deepcopy(base)
+    for k, v in (update or {}).items():
+        where = f"{path}{k}"
+        if k not in out:
+            raise KeyError(f"unknown config key '{where}'")
+        if isinstance(out[k], dict) and isinstance(v, dict):
+            out[k] = merge(out[k], v, where + ".")
+        else:
+            out[k] = v
+    return out
+
+
+def parse_override(item: str) -> dict:
+    """'a.b=value' -> {'a': {'b': yaml(value)}}"""
+    if "=" not in item:
+        raise ValueError(f"override '{item}' must look like key.sub=value")
+    key, value = item.split("=", 1)
+    nested = yaml.safe_load(value) if value != "" else None
+    for part in reversed(key.strip().split(".")):
+        nested = {part: nested}
+    return nested
+
+
+def load_config(path=None, overrides=(), base: dict | None = None) -> dict:
+    cfg = copy.deepcopy(base or DEFAULT_CONFIG)
+    if path:
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"config not found: {path}")
+        cfg = merge(cfg, yaml.safe_load(path.read_text()) or {})
+    for item in overrides:
+        cfg = merge(cfg, parse_override(item))
+    return cfg
+
+
+def dump_config(cfg: dict) -> str:
+    return yaml.safe_dump(cfg, sort_keys=False)

@@ -1,0 +1,68 @@
+"""Reading the h5 pair files written by `samcli prepare homography` as torch batches."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+
+from .prepare import SCHEMA_VERSION
+
+KEYS = ("keypoints0", "keypoints1", "scores0", "scores1", "descriptors0", "descriptors1",
+        "gt_matches0", "gt_matches1", "H_0to1")
+
+
+def open_pairs(path) -> h5py.File:
+    """Open a pair file, with clear errors for missing, truncated or foreign files."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"pair file not found: {path}")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:
+        raise ValueError(f"not a readable h5 file: {path}") from e
+    if "pairs" not in f or f.attrs.get("schema_version") != SCHEMA_VERSION:
+        f.close()
+        raise ValueError(f"{path} is not a SAM pair file (schema version {SCHEMA_VERSION})")
+    return f
+
+
+class PairDataset(torch.utils.data.Dataset):
+    """Pairs of an h5 file; item i is a dict of tensors (descriptors as float32)."""
+
+    def __init__(self, path, max_pairs: int | None = None):
+        self.path = str(path)
+        with open_pairs(self.path) as f:
+            self.keys = sorted(f["pairs"].keys())
+            self.attrs = dict(f.attrs)
+        if max_pairs:
+            self.keys = self.keys[:max_pairs]
+        if not self.keys:
+            raise ValueError(f"{self.path} holds no pairs")
+        self._file = None
+
+    def __len__(self):
+        return len(self.keys)
+
+    def __getitem__(self, i: int) -> dict:
+        if self._file is None:  # opened lazily: one handle per process
+            self._file = h5py.File(self.path, "r")
+        g = self._file["pairs"][self.keys[i]]
+        item = {k: torch.from_numpy(np.asarray(g[k])) for k in KEYS}
+        for k in ("descriptors0", "descriptors1", "keypoints0", "keypoints1", "scores0", "scores1"):
+            item[k] = item[k].float()
+        item["image_size"] = torch.tensor([640.0, 480.0])
+        if "image0" in g:
+            item["image_size"] = torch.tensor([float(g["image0"].shape[1]), float(g["image0"].shape[0])])
+        return item
+
+
+def collate(items: list[dict]) -> dict:
+    return {k: torch.stack([it[k] for it in items]) for k in items[0]}
+
+
+def to_model_input(batch: dict) -> dict:
+    """A collated batch -> the model's {"image0": {...}, "image1": {...}} input."""
+    return {f"image{i}": {"keypoints": batch[f"keypoints{i}"], "descriptors": batch[f"descriptors{i}"],
+                          "scores": batch[f"scores{i}"], "image_size": batch["image_size"]} for i in (0, 1)}

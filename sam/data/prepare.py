@@ -1,0 +1,194 @@
+"""`samcli prepare homography`: photos -> h5 of homography pairs with features and ground truth.
+
+h5 schema (version 1): root attrs `schema_version`, `features`, `num_keypoints`, `descriptor_dim`,
+`sampler` (JSON), `seed`, `split`; one group `/pairs/<id>` per pair with datasets `H_0to1` (3,3),
+`keypoints0/1` (K,2), `scores0/1` (K,), `descriptors0/1` (K,D) float16, `gt_matches0/1` (K,) int
+(-1 unmatched, -2 ignored), optional `image0/1` (H,W) uint8, and attr `source` (the photo's path).
+"""
+from __future__ import annotations
+
+import hashlib
+import re
+import json
+import multiprocessing as mp
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import h5py
+import numpy as np
+
+from ..features import build_extractor
+from ..io.atomic import atomic_output
+from ..io.images import ImageError, list_images, read_image
+from .homography import HomographyConfig, make_pair
+
+SCHEMA_VERSION = 1
+SOURCE_LONG_SIDE = 1600  # photos are decoded once per worker and kept at this size
+
+
+def source_group(path: Path) -> str:
+    """Photos that are variants of one picture (resolutions, dark versions) share a group, so a
+    train/val split by group never puts the same scene on both sides."""
+    parts = path.parts
+    if "contents" in parts:  # KDE wallpaper packages: NAME/contents/images*/WxH.ext
+        return parts[parts.index("contents") - 1]
+    stem = path.stem.lower()
+    for token in ("-dark", "_dark", "-light", "_light", "-night", "-day", "-morning", "-evening"):
+        stem = stem.replace(token, "")
+    stem = re.sub(r"[-_][dl]$", "", stem)  # GNOME's NAME-d / NAME-l pairs
+    return stem.rstrip("0123456789-_x")
+
+
+def split_by_source(images: list[Path], val_fraction: float, seed: int):
+    """(train, val) image lists; a group goes to val when its seeded hash falls below val_fraction."""
+    if val_fraction <= 0:
+        return images, []
+    train, val = [], []
+    for p in images:
+        h = hashlib.sha1(f"{seed}:{source_group(p)}".encode()).digest()
+        (val if int.from_bytes(h[:4], "little") / 2**32 < val_fraction else train).append(p)
+    if not val and len(images) > 1:  # tiny folders: still hold one group out
+        first = source_group(images[0])
+        val = [p for p in images if source_group(p) == first]
+        train = [p for p in images if source_group(p) != first]
+    return train, val
+
+
+_WORKER = {}
+
+
+def _init_worker(features, num_keypoints, cfg_dict, superpoint_weights):
+    cv2.setNumThreads(1)
+    _WORKER["extractor"] = build_extractor(features, num_keypoints, superpoint_weights)
+    cfg = dict(cfg_dict)
+    cfg["size"], cfg["scale"], cfg["crop_zoom"] = tuple(cfg["size"]), tuple(cfg["scale"]), tuple(cfg["crop_zoom"])
+    _WORKER["cfg"] = HomographyConfig(**cfg)
+    _WORKER["num_keypoints"] = num_keypoints
+    _WORKER["cache"] = {}
+
+
+def _load_photo(path: str):
+    cache = _WORKER["cache"]
+    if path not in cache:
+        try:
+            img = read_image(path, grayscale=True)
+        except ImageError:
+            img = None
+        if img is not None:
+            h, w = img.shape
+            s = min(1.0, SOURCE_LONG_SIDE / max(h, w))
+            if s < 1.0:
+                img = cv2.resize(img, (round(w * s), round(h * s)), interpolation=cv2.INTER_AREA)
+            if min(img.shape) < 64:
+                img = None
+        if len(cache) >= 2:
+            cache.pop(next(iter(cache)))
+        cache[path] = img
+    return cache[path]
+
+
+def _texture(path: str) -> int:
+    """SIFT keypoints on the photo at 640 px: smooth renders (gradients, logos) give too few to train on."""
+    photo = _load_photo(path)
+    if photo is None:
+        return -1
+    h, w = photo.shape
+    s = 640 / max(h, w)
+    small = cv2.resize(photo, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)
+    return len(cv2.SIFT_create(contrastThreshold=0.02).detect(small, None))
+
+
+def _run(fn, tasks, init, workers, chunksize=8):
+    """map fn over tasks in `workers` processes (or inline); yields results in order."""
+    if workers > 1:
+        with mp.get_context("fork").Pool(workers, initializer=_init_worker, initargs=init) as pool:
+            yield from pool.imap(fn, tasks, chunksize=chunksize)
+    else:
+        _init_worker(*init)
+        yield from map(fn, tasks)
+
+
+def _make_one(task):
+    index, path, seed = task
+    photo = _load_photo(path)
+    if photo is None:
+        return index, path, None
+    rng = np.random.default_rng([seed, index])
+    return index, path, make_pair(photo, _WORKER["cfg"], _WORKER["extractor"], _WORKER["num_keypoints"], rng)
+
+
+def _write_pair(group: h5py.Group, pair: dict, source: str, store_images: bool):
+    for key in ("H_0to1", "keypoints0", "keypoints1", "scores0", "scores1", "gt_matches0", "gt_matches1"):
+        group.create_dataset(key, data=pair[key])
+    for key in ("descriptors0", "descriptors1"):
+        group.create_dataset(key, data=pair[key].astype(np.float16))
+    if store_images:
+        for key in ("image0", "image1"):
+            group.create_dataset(key, data=pair[key], compression="gzip", compression_level=1)
+    group.attrs["source"] = source
+
+
+def write_pairs(out: Path, images: list[Path], num_pairs: int, num_keypoints: int, features: str,
+                cfg: HomographyConfig, seed: int, workers: int = 1, store_images: bool = False,
+                split: str = "train", superpoint_weights: str | None = None, progress=None) -> dict:
+    """Generate `num_pairs` pairs from `images` into `out` (atomically). Returns counts."""
+    # Consecutive pairs share a photo, so each worker decodes each photo about once.
+    tasks = [(i, str(images[i * len(images) // num_pairs]), seed) for i in range(num_pairs)]
+    init = (features, num_keypoints, cfg.to_dict(), superpoint_weights)
+    skipped_images, written = set(), 0
+    with atomic_output(out) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs.update(schema_version=SCHEMA_VERSION, features=features, num_keypoints=num_keypoints,
+                       sampler=json.dumps(cfg.to_dict()), seed=seed, split=split)
+        pairs = f.create_group("pairs")
+        for index, path, pair in _run(_make_one, tasks, init, workers):
+            if pair is None:
+                skipped_images.add(path)
+            else:
+                if written == 0:
+                    f.attrs["descriptor_dim"] = pair["descriptors0"].shape[1]
+                _write_pair(pairs.create_group(f"{index:07d}"), pair, path, store_images)
+                written += 1
+            if progress:
+                progress()
+        if written == 0:
+            raise ImageError("no readable images: nothing written")
+    return {"pairs": written, "skipped_images": sorted(skipped_images)}
+
+
+def prepare_homography(image_dirs, out, num_pairs, num_keypoints=512, features="rootsift", seed=0, workers=1,
+                       val_fraction=0.0, val_out=None, cfg: HomographyConfig | None = None, store_images=False,
+                       overwrite=False, superpoint_weights=None, min_texture=100, split_seed=0,
+                       only_val=False, progress=None) -> dict:
+    """Split photos by source, then write the train file (and the val file when val_fraction > 0)."""
+    cfg = cfg or HomographyConfig()
+    out = Path(out)
+    val_out = Path(val_out) if val_out else out.with_name(out.stem + "_val" + out.suffix)
+    if only_val and val_fraction <= 0:
+        raise ValueError("--only-val needs --val-fraction > 0 (it selects the held-out photos)")
+    targets = [val_out] if only_val else [out] + ([val_out] if val_fraction > 0 else [])
+    for t in targets:
+        if t.exists() and not overwrite:
+            raise FileExistsError(f"{t} exists (use --overwrite to replace it)")
+    images = list_images(image_dirs)
+    init = (features, num_keypoints, cfg.to_dict(), superpoint_weights)
+    counts = list(_run(_texture, [str(p) for p in images], init, workers, chunksize=1))
+    unreadable = [str(p) for p, c in zip(images, counts) if c < 0]
+    usable = [p for p, c in zip(images, counts) if c >= min_texture]
+    if not usable:
+        raise ImageError(f"none of the {len(images)} images has enough texture (>= {min_texture} SIFT keypoints at 640 px)")
+    train, val = split_by_source(usable, val_fraction, split_seed)
+    report = {"images": len(images), "unreadable": unreadable, "textureless": len(images) - len(usable) - len(unreadable),
+              "train_images": len(train), "val_images": len(val)}
+    if only_val:  # e.g. a hard evaluation set drawn from the same held-out photos
+        report["val"] = write_pairs(val_out, val, num_pairs, num_keypoints, features, cfg, seed + 1_000_003,
+                                    workers, store_images, "val", superpoint_weights, progress)
+        return report
+    n_val = int(round(num_pairs * val_fraction)) if val else 0
+    report["train"] = write_pairs(out, train, num_pairs - n_val, num_keypoints, features, cfg, seed,
+                                  workers, store_images, "train", superpoint_weights, progress)
+    if val:
+        # A different seed stream: val pairs never repeat a train draw.
+        report["val"] = write_pairs(val_out, val, max(n_val, 1), num_keypoints, features, cfg, seed + 1_000_003,
+                                    workers, store_images, "val", superpoint_weights, progress)
+    return report

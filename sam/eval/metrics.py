@@ -1,0 +1,58 @@
+"""Metric functions shared by every evaluation (SAM and baselines alike)."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..geometry import warp_points
+
+
+def homography_match_correctness(kpts0, kpts1, matches0, H_0to1, threshold=3.0) -> np.ndarray:
+    """For each predicted match i -> matches0[i] >= 0: symmetric reprojection error < threshold. -> bool [n_pred]."""
+    matches0 = np.asarray(matches0)
+    idx0 = np.nonzero(matches0 >= 0)[0]
+    if len(idx0) == 0:
+        return np.zeros(0, bool)
+    p0, p1 = np.asarray(kpts0)[idx0], np.asarray(kpts1)[matches0[idx0]]
+    e01 = np.linalg.norm(warp_points(p0, H_0to1) - p1, axis=1)
+    e10 = np.linalg.norm(p0 - warp_points(p1, np.linalg.inv(H_0to1)), axis=1)
+    return np.maximum(e01, e10) < threshold
+
+
+def precision_recall(n_correct: int, n_pred: int, n_gt: int) -> tuple[float, float]:
+    """Precision = correct / predicted, recall = correct / GT matches. With nothing predicted, precision
+    is 1 if there was nothing to find and 0 otherwise; with no GT match, recall is 1."""
+    precision = n_correct / n_pred if n_pred else (1.0 if n_gt == 0 else 0.0)
+    recall = min(n_correct / n_gt, 1.0) if n_gt else 1.0
+    return precision, recall
+
+
+def f1_score(precision: float, recall: float) -> float:
+    return 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
+
+
+def pose_auc(errors, thresholds) -> list[float]:
+    """Exact AUC of the recall-vs-error curve up to each threshold (SuperGlue's trapezoid)."""
+    errors = np.sort(np.asarray(errors, dtype=np.float64))
+    n = len(errors)
+    if n == 0:
+        return [0.0 for _ in thresholds]
+    recall = (np.arange(n) + 1) / n
+    errors = np.concatenate([[0.0], errors])
+    recall = np.concatenate([[0.0], recall])
+    aucs = []
+    for t in thresholds:
+        last = np.searchsorted(errors, t)
+        r = np.concatenate([recall[:last], [recall[last - 1]]])
+        e = np.concatenate([errors[:last], [t]])
+        aucs.append(float(np.trapezoid(r, x=e) / t))
+    return aucs
+
+
+def approximate_auc(errors, thresholds, step: float = 5.0) -> list[float]:
+    """Mean accuracy over bins of `step` up to each threshold (the 'approximate AUC' of SuperGlue's paper)."""
+    errors = np.asarray(errors, dtype=np.float64)
+    out = []
+    for t in thresholds:
+        bins = np.arange(step, t + 1e-9, step)
+        out.append(float(np.mean([(errors < b).mean() for b in bins])) if len(errors) else 0.0)
+    return out

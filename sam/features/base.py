@@ -1,0 +1,74 @@
+"""The one local-feature interface used by data preparation, matching, the app and evaluation."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Features:
+    """Local features of one image, in pixels of the image they were extracted from.
+
+    keypoints [K, 2] float32 (x, y) · scores [K] float32 in [0, 1] · descriptors [K, D] float32
+    image_size (W, H).
+    """
+
+    keypoints: np.ndarray
+    scores: np.ndarray
+    descriptors: np.ndarray
+    image_size: tuple[int, int]
+
+    def __len__(self) -> int:
+        return len(self.keypoints)
+
+    def scaled(self, sx: float, sy: float, image_size: tuple[int, int]) -> "Features":
+        """The same features with keypoints mapped to another resolution (e.g. back to the original image)."""
+        kpts = self.keypoints * np.array([sx, sy], dtype=np.float32)
+        return Features(kpts.astype(np.float32), self.scores, self.descriptors, image_size)
+
+
+class Extractor:
+    """Base class: `extract(gray_uint8_image) -> Features`; `pad` fills up to K keypoints."""
+
+    name = "base"
+    descriptor_dim = 0
+
+    def extract(self, image: np.ndarray, pad_to: int | None = None, rng: np.random.Generator | None = None) -> Features:
+        raise NotImplementedError
+
+    def describe(self, image: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
+        """Descriptors [K, D] computed at given keypoints (used for random padding keypoints)."""
+        raise NotImplementedError
+
+    def pad(self, image: np.ndarray, feats: Features, target: int, rng: np.random.Generator) -> Features:
+        """Pad to `target` keypoints with random locations (score 0) described at those points, so batches stack."""
+        missing = target - len(feats)
+        if missing <= 0:
+            return feats
+        h, w = image.shape[:2]
+        margin = 8.0 if min(h, w) > 32 else 0.0
+        rand = rng.uniform([margin, margin], [max(w - margin, margin + 1e-3), max(h - margin, margin + 1e-3)],
+                           size=(missing, 2)).astype(np.float32)
+        desc = self.describe(image, rand)
+        return Features(
+            np.concatenate([feats.keypoints, rand]).astype(np.float32),
+            np.concatenate([feats.scores, np.zeros(missing, np.float32)]),
+            np.concatenate([feats.descriptors, desc]).astype(np.float32),
+            feats.image_size,
+        )
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """uint8 grayscale view of a gray, BGR or BGRA image."""
+    import cv2
+
+    if image.ndim == 2:
+        gray = image
+    elif image.shape[2] == 4:
+        gray = cv2.cvtColor(image, cv2.COLOR_BGRA2GRAY)
+    else:
+        gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    if gray.dtype != np.uint8:
+        gray = np.clip(gray, 0, 255).astype(np.uint8)
+    return np.ascontiguousarray(gray)

@@ -1,0 +1,179 @@
+"""Matching two images end to end: features -> SAM -> matches -> RANSAC. The CLI, the batch matcher
+and the app all call this module, so there is one implementation of the main job."""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from .features import Features, build_extractor, to_gray
+from .io.images import read_image, resize_long_side
+from .io.weights import DEFAULT_WEIGHTS, load_model
+
+MAX_IMAGE_SIDE = 2000  # larger images are downscaled (with a notice) before feature extraction
+
+
+@dataclass
+class MatchResult:
+    """Matches of one pair, in original-image pixels."""
+
+    keypoints0: np.ndarray          # [M, 2]
+    keypoints1: np.ndarray          # [N, 2]
+    matches0: np.ndarray            # [M] index into keypoints1 or -1
+    matching_scores0: np.ndarray    # [M]
+    groups0: np.ndarray             # [M] 0 = overlap group, 1 = non-overlap
+    groups1: np.ndarray             # [N]
+    image_size0: tuple[int, int]    # (W, H) of the original images
+    image_size1: tuple[int, int]
+    inliers: np.ndarray | None = None   # [n_matches] bool, for the rows of `pairs`
+    geometry: np.ndarray | None = None  # 3x3 homography or fundamental matrix
+    ransac: str = "none"
+    timings: dict = field(default_factory=dict)  # seconds per stage
+    notices: list = field(default_factory=list)
+
+    @property
+    def pairs(self) -> np.ndarray:
+        """[K, 2] (index0, index1) of the matches."""
+        idx0 = np.nonzero(self.matches0 >= 0)[0]
+        return np.stack([idx0, self.matches0[idx0]], 1).astype(np.int64) if len(idx0) else np.zeros((0, 2), np.int64)
+
+    def summary(self) -> dict:
+        n = len(self.pairs)
+        return {
+            "keypoints0": int(len(self.keypoints0)), "keypoints1": int(len(self.keypoints1)), "matches": int(n),
+            "inliers": int(self.inliers.sum()) if self.inliers is not None else None, "ransac": self.ransac,
+            "timings_ms": {k: round(1000 * v, 1) for k, v in self.timings.items()}, "notices": list(self.notices),
+        }
+
+    def arrays(self) -> dict:
+        pairs = self.pairs
+        out = {"keypoints0": self.keypoints0, "keypoints1": self.keypoints1, "matches0": self.matches0,
+               "matching_scores0": self.matching_scores0, "groups0": self.groups0, "groups1": self.groups1,
+               "matches": pairs, "scores": self.matching_scores0[pairs[:, 0]] if len(pairs) else np.zeros(0, np.float32),
+               "image_size0": np.array(self.image_size0), "image_size1": np.array(self.image_size1)}
+        if self.inliers is not None:
+            out["inliers"] = self.inliers
+        if self.geometry is not None:
+            out["geometry"] = self.geometry
+        return out
+
+    def save(self, path) -> Path:
+        """Write .npz, .json or .h5 (by extension), atomically."""
+        from .io.atomic import atomic_output
+
+        path = Path(path)
+        ext = path.suffix.lower()
+        if ext not in (".npz", ".json", ".h5"):
+            raise ValueError(f"cannot save matches as '{ext}': use .npz, .json or .h5")
+        arrays = self.arrays()
+        with atomic_output(path) as tmp:
+            if ext == ".npz":
+                with open(tmp, "wb") as f:
+                    np.savez(f, **arrays)
+            elif ext == ".json":
+                doc = {k: v.tolist() for k, v in arrays.items()}
+                doc["summary"] = self.summary()
+                tmp.write_text(json.dumps(doc))
+            else:
+                import h5py
+
+                with h5py.File(tmp, "w") as f:
+                    for k, v in arrays.items():
+                        f.create_dataset(k, data=v)
+        return path
+
+
+def estimate_geometry(p0: np.ndarray, p1: np.ndarray, method: str, threshold: float):
+    """(matrix, inlier mask) by MAGSAC++; (None, None) for 'none' or too few matches."""
+    if method == "none":
+        return None, None
+    if method not in ("homography", "fundamental"):
+        raise ValueError(f"unknown RANSAC model '{method}': homography, fundamental or none")
+    need = 4 if method == "homography" else 8
+    if len(p0) < need:
+        return None, np.zeros(len(p0), bool)
+    if method == "homography":
+        M, mask = cv2.findHomography(p0, p1, cv2.USAC_MAGSAC, threshold, maxIters=10000, confidence=0.9999)
+    else:
+        M, mask = cv2.findFundamentalMat(p0, p1, cv2.USAC_MAGSAC, threshold, 0.9999, 10000)
+        if M is not None and M.shape != (3, 3):
+            M = M[:3]
+    if M is None or mask is None:
+        return None, np.zeros(len(p0), bool)
+    return M, mask.ravel().astype(bool)
+
+
+class Matcher:
+    """Extractor + SAM, loaded once. `match(img0, img1)` -> MatchResult."""
+
+    def __init__(self, weights=None, max_keypoints: int = 1024, threshold: float | None = None, features: str | None = None,
+                 device: str = "cpu", superpoint_weights: str | None = None, sinkhorn_iterations: int | None = None):
+        self.weights = Path(weights) if weights else DEFAULT_WEIGHTS
+        self.model = load_model(self.weights, device, match_threshold=threshold, sinkhorn_iterations=sinkhorn_iterations)
+        meta_features = json.loads(self.model.weights_meta.get("features", '"rootsift"'))
+        self.features = features or meta_features
+        self.extractor = build_extractor(self.features, max_keypoints, superpoint_weights)
+        if self.extractor.descriptor_dim != self.model.conf["input_dim"]:
+            raise ValueError(f"{self.features} descriptors are {self.extractor.descriptor_dim}-d but the weights "
+                             f"expect {self.model.conf['input_dim']}-d")
+        self.device = device
+
+    def extract(self, image: np.ndarray, resize: int | None = None, notices: list | None = None) -> Features:
+        """Features in the pixels of `image`, whatever resizing happens inside."""
+        gray = to_gray(image)
+        h, w = gray.shape
+        if h < 2 or w < 2:
+            raise ValueError(f"image of {w}x{h} pixels is too small to match")
+        long_side = resize or (MAX_IMAGE_SIDE if max(h, w) > MAX_IMAGE_SIDE else None)
+        small, scale = resize_long_side(gray, long_side)
+        if scale != 1.0 and notices is not None and not resize:
+            notices.append(f"image of {w}x{h} resized to {small.shape[1]}x{small.shape[0]} for matching")
+        feats = self.extractor.extract(small)
+        return feats.scaled(1 / scale, 1 / scale, (w, h)) if scale != 1.0 else feats
+
+    @torch.inference_mode()
+    def match_features(self, f0: Features, f1: Features) -> dict:
+        """Model output for one pair (batch of 1), numpy arrays."""
+        def pack(f: Features):
+            return {"keypoints": torch.from_numpy(f.keypoints)[None].float().to(self.device),
+                    "descriptors": torch.from_numpy(f.descriptors)[None].float().to(self.device),
+                    "scores": torch.from_numpy(f.scores)[None].float().to(self.device),
+                    "image_size": torch.tensor([f.image_size], dtype=torch.float32, device=self.device)}
+
+        out = self.model({"image0": pack(f0), "image1": pack(f1)})
+        return {k: out[k][0].cpu().numpy() for k in ("matches0", "matching_scores0", "groups0", "groups1")}
+
+    def match(self, image0, image1, resize: int | None = None, ransac: str = "homography",
+              ransac_threshold: float | None = None) -> MatchResult:
+        """Match two images (paths or arrays). Keypoints and matches come back in original pixels."""
+        timings, notices = {}, []
+        t = time.perf_counter()
+        img0 = read_image(image0) if isinstance(image0, (str, Path)) else image0
+        img1 = read_image(image1) if isinstance(image1, (str, Path)) else image1
+        timings["load"] = time.perf_counter() - t
+        t = time.perf_counter()
+        f0 = self.extract(img0, resize, notices)
+        f1 = self.extract(img1, resize, notices)
+        timings["features"] = time.perf_counter() - t
+        for i, f in enumerate((f0, f1)):
+            if len(f) == 0:
+                notices.append(f"no keypoints found in image {i}: nothing to match")
+        t = time.perf_counter()
+        out = self.match_features(f0, f1)
+        timings["matching"] = time.perf_counter() - t
+        result = MatchResult(f0.keypoints, f1.keypoints, out["matches0"].astype(np.int64),
+                             out["matching_scores0"].astype(np.float32), out["groups0"].astype(np.int64),
+                             out["groups1"].astype(np.int64), f0.image_size, f1.image_size, timings=timings, notices=notices)
+        t = time.perf_counter()
+        pairs = result.pairs
+        thr = ransac_threshold if ransac_threshold is not None else (3.0 if ransac == "homography" else 1.0)
+        result.geometry, result.inliers = estimate_geometry(
+            f0.keypoints[pairs[:, 0]].astype(np.float64), f1.keypoints[pairs[:, 1]].astype(np.float64), ransac, thr)
+        result.ransac = ransac
+        timings["ransac"] = time.perf_counter() - t
+        return result

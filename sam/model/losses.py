@@ -1,0 +1,37 @@
+"""Loss_m (paper Eq. 11) and Loss_g (Eq. 12). Ground truth: index >= 0 matched, -1 unmatched, -2 ignored."""
+from __future__ import annotations
+
+import torch
+
+
+def _masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean over the last dim where mask is True; 0 where nothing is selected. [B, M] -> [B]."""
+    mask = mask.to(values)
+    return (values * mask).sum(-1) / mask.sum(-1).clamp(min=1.0)
+
+
+def match_loss(log_assignment: torch.Tensor, gt0: torch.Tensor, gt1: torch.Tensor) -> torch.Tensor:
+    """-mean log P[i, j] over GT matches - mean log P[i, dustbin] over I - mean log P[dustbin, j] over J.
+
+    log_assignment [B, M+1, N+1]; gt0 [B, M], gt1 [B, N] -> [B].
+    """
+    M, N = gt0.shape[1], gt1.shape[1]
+    positive = gt0 >= 0
+    lp = log_assignment[:, :M, :N].gather(2, gt0.clamp(min=0)[..., None]).squeeze(-1) if N > 0 else log_assignment[:, :M, 0] * 0
+    nll_pos = -_masked_mean(lp, positive)
+    nll_neg0 = -_masked_mean(log_assignment[:, :M, N], gt0 == -1)
+    nll_neg1 = -_masked_mean(log_assignment[:, M, :N], gt1 == -1)
+    return nll_pos + nll_neg0 + nll_neg1
+
+
+def group_loss(log_groups0: torch.Tensor, log_groups1: torch.Tensor, gt0: torch.Tensor, gt1: torch.Tensor) -> torch.Tensor:
+    """Matched points belong to group 0 (overlap), unmatched points to group 1, in both images.
+
+    log_groups [B, M, k] log assignment probabilities -> [B].
+    """
+    positive0, positive1 = gt0 >= 0, gt1 >= 0
+    n_pos = positive0.sum(-1).clamp(min=1).to(log_groups0)
+    pos = -((log_groups0[..., 0] * positive0).sum(-1) + (log_groups1[..., 0] * positive1).sum(-1)) / n_pos
+    neg0 = -_masked_mean(log_groups0[..., 1], gt0 == -1)
+    neg1 = -_masked_mean(log_groups1[..., 1], gt1 == -1)
+    return pos + neg0 + neg1

@@ -1,0 +1,192 @@
+"""SAM: Scene-Aware feature Matching (Lu et al., ICCV 2023).
+
+image tokens = wave-encoded descriptors -> + k selected group tokens -> L multi-level attention layers
+-> token grouping (assign image tokens to groups) -> multi-level score -> Sinkhorn -> mutual matches.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from .attention import MultiLevelAttentionLayer
+from .encoding import WavePositionEncoder, normalize_keypoints
+from .grouping import GroupTokenSelection, TokenGrouping
+from .losses import group_loss, match_loss
+from .score import multi_level_scores
+from .sinkhorn import log_optimal_transport
+
+default_conf = {
+    "input_dim": 256,            # descriptor size of the local features
+    "descriptor_dim": 256,       # C
+    "n_layers": 9,               # L
+    "num_heads": 4,
+    "num_groups": 2,             # k: overlap / non-overlap
+    "match_threshold": 0.2,      # theta on exp(log P)
+    "sinkhorn_iterations": 100,  # at inference
+    "train_sinkhorn_iterations": None,  # None: same as inference
+    "sinkhorn_tol": 0.0,         # > 0: stop early at inference once marginals converge
+    "keypoint_norm": 0.7,
+    # ablation switches (paper Tables 3-5)
+    "group_token": "selection",  # selection | random | learnable
+    "pre_attention": True,
+    "spatial_mlp": True,
+    "channel_mlp": True,
+    "hard_assignment": True,     # False: soft assignment
+    "group_score": True,         # False: point-level score only (the SuperGlue-like baseline)
+    "separate_mlps": True,       # MLP_s / MLP_t with separate weights
+    "gumbel_tau": 1.0,
+    # initialisation and loss
+    "alpha_init": 1.0,           # point-score scale (learned in log space)
+    "beta_init": 1.0,            # group-score weight
+    "dustbin_init": 1.0,
+    "nn_init": False,            # start at NN: orthogonal projections, zero residual branches
+    "lambda_group": 1.0,         # weight of Loss_g
+}
+
+
+def filter_matches(log_p: torch.Tensor, threshold: float, mask0=None, mask1=None):
+    """Mutual argmax with exp(score) > threshold. log_p [B, M+1, N+1] ->
+    matches0 [B, M], matches1 [B, N] (-1 unmatched), matching_scores0 [B, M], matching_scores1 [B, N]."""
+    B, M1, N1 = log_p.shape
+    M, N = M1 - 1, N1 - 1
+    dev = log_p.device
+    if M == 0 or N == 0:
+        return (torch.full((B, M), -1, dtype=torch.long, device=dev), torch.full((B, N), -1, dtype=torch.long, device=dev),
+                log_p.new_zeros(B, M), log_p.new_zeros(B, N))
+    scores = log_p[:, :M, :N]
+    max0, max1 = scores.max(2), scores.max(1)
+    idx0, idx1 = max0.indices, max1.indices
+    mutual0 = torch.arange(M, device=dev)[None] == idx1.gather(1, idx0)
+    mutual1 = torch.arange(N, device=dev)[None] == idx0.gather(1, idx1)
+    mscores0 = torch.where(mutual0, max0.values.exp(), log_p.new_zeros(()))
+    mscores1 = torch.where(mutual1, mscores0.gather(1, idx1), log_p.new_zeros(()))
+    valid0 = mutual0 & (mscores0 > threshold)
+    if mask0 is not None:
+        valid0 = valid0 & mask0
+    valid1 = mutual1 & valid0.gather(1, idx1)
+    if mask1 is not None:
+        valid1 = valid1 & mask1
+    matches0 = torch.where(valid0, idx0, torch.full_like(idx0, -1))
+    matches1 = torch.where(valid1, idx1, torch.full_like(idx1, -1))
+    return matches0, matches1, torch.where(valid0, mscores0, 0.0), torch.where(valid1, mscores1, 0.0)
+
+
+class SAM(nn.Module):
+    """The matcher. `SAM(**overrides)` or `SAM(conf_dict)`; forward takes and returns dicts (see `forward`)."""
+
+    default_conf = default_conf
+
+    def __init__(self, conf: dict | None = None, **overrides):
+        super().__init__()
+        conf = {**default_conf, **(conf or {}), **overrides}
+        unknown = set(conf) - set(default_conf)
+        if unknown:
+            raise ValueError(f"unknown SAM config keys: {', '.join(sorted(unknown))}")
+        self.conf = conf
+        C, k, H = conf["descriptor_dim"], conf["num_groups"], conf["num_heads"]
+        if C % H:
+            raise ValueError(f"descriptor_dim {C} must be divisible by num_heads {H}")
+        self.input_proj = nn.Linear(conf["input_dim"], C) if conf["input_dim"] != C else nn.Identity()
+        self.posenc = WavePositionEncoder(C)
+        self.group_selection = GroupTokenSelection(C, k, conf["group_token"])
+        self.layers = nn.ModuleList([MultiLevelAttentionLayer(C, H, conf["separate_mlps"]) for _ in range(conf["n_layers"])])
+        self.grouping = TokenGrouping(C, k, H, conf["pre_attention"], conf["spatial_mlp"], conf["channel_mlp"],
+                                      conf["hard_assignment"], conf["gumbel_tau"])
+        self.final_proj = nn.Linear(C, C)
+        self.group_proj = nn.Linear(C, C)
+        self.log_alpha = nn.Parameter(torch.tensor(math.log(conf["alpha_init"])))
+        self.beta = nn.Parameter(torch.tensor(float(conf["beta_init"])))
+        self.dustbin = nn.Parameter(torch.tensor(float(conf["dustbin_init"])))
+        if conf["nn_init"]:
+            self._init_as_nearest_neighbour()
+
+    def _init_as_nearest_neighbour(self):
+        """Residual branches start at zero and projections orthogonal, so S^f starts as the descriptor
+        dot product (times alpha): the untrained model is already a soft mutual nearest neighbour."""
+        for lin in [self.final_proj] + ([self.input_proj] if isinstance(self.input_proj, nn.Linear) else []):
+            nn.init.orthogonal_(lin.weight)
+            nn.init.zeros_(lin.bias)
+        last_layers = [self.posenc.merge[-1]] + [m for layer in self.layers for m in (layer.mlp0[-1], layer.mlp1[-1])]
+        for lin in last_layers:
+            nn.init.zeros_(lin.weight)
+            nn.init.zeros_(lin.bias)
+
+    # ---------------------------------------------------------------- helpers
+    def _encode(self, image: dict):
+        kpts = image["keypoints"]
+        B, M, _ = kpts.shape
+        desc = image["descriptors"]
+        if desc.shape[-1] != self.conf["input_dim"]:
+            raise ValueError(f"descriptors have dimension {desc.shape[-1]}, the model expects {self.conf['input_dim']}")
+        scores = image.get("scores")
+        scores = torch.ones(B, M, device=kpts.device, dtype=kpts.dtype) if scores is None else scores.to(kpts)
+        size = image.get("image_size")
+        if size is None:  # no size given: the keypoints' bounding box
+            size = (kpts.amax(1) + 1).clamp(min=1) if M > 0 else kpts.new_ones(B, 2)
+        mask = image.get("mask")
+        kn = normalize_keypoints(kpts, size, self.conf["keypoint_norm"])
+        f = self.posenc(self.input_proj(desc.to(kpts)), kn, scores)
+        return f, mask
+
+    @staticmethod
+    def _token_mask(mask, B, k, device):
+        if mask is None:
+            return None
+        return torch.cat([mask, torch.ones(B, k, dtype=torch.bool, device=device)], 1)
+
+    # ---------------------------------------------------------------- forward
+    def forward(self, data: dict) -> dict:
+        """data: {"image0": {...}, "image1": {...}}, each with
+            keypoints [B, M, 2] pixels · descriptors [B, M, input_dim] · scores [B, M] (optional)
+            image_size [B, 2] (W, H) (optional) · mask [B, M] bool, True = real keypoint (optional).
+        Returns matches0 [B, M] / matches1 [B, N] (-1 unmatched), matching_scores0/1,
+            log_assignment [B, M+1, N+1], group_probs0 [B, M, k] / group_probs1, groups0 [B, M] / groups1,
+            log_group_probs0/1 (for the loss), group_tokens0/1 [B, k, C].
+        """
+        f0, mask0 = self._encode(data["image0"])
+        f1, mask1 = self._encode(data["image1"])
+        B, M, _ = f0.shape
+        N = f1.shape[1]
+        k = self.conf["num_groups"]
+        g0 = self.group_selection(f0, mask0)
+        g1 = self.group_selection(f1, mask1)
+        x0, x1 = torch.cat([f0, g0], 1), torch.cat([f1, g1], 1)
+        tmask0, tmask1 = self._token_mask(mask0, B, k, f0.device), self._token_mask(mask1, B, k, f1.device)
+        for layer in self.layers:
+            x0, x1 = layer(x0, x1, tmask0, tmask1)
+        f0, g0 = x0[:, :M], x0[:, M:]
+        f1, g1 = x1[:, :N], x1[:, N:]
+        g0, probs0, logp0, _ = self.grouping(f0, g0, mask0)
+        g1, probs1, logp1, _ = self.grouping(f1, g1, mask1)
+
+        alpha = self.log_alpha.exp()
+        if self.conf["group_score"]:
+            scores = multi_level_scores(self.final_proj(f0), self.final_proj(f1), self.group_proj(g0), self.group_proj(g1),
+                                        probs0, probs1, alpha, self.beta)
+        else:
+            scores = multi_level_scores(self.final_proj(f0), self.final_proj(f1), alpha=alpha)
+        iters = self.conf["sinkhorn_iterations"]
+        if self.training and self.conf["train_sinkhorn_iterations"]:
+            iters = self.conf["train_sinkhorn_iterations"]
+        tol = 0.0 if self.training else self.conf["sinkhorn_tol"]
+        log_p = log_optimal_transport(scores.float(), self.dustbin, iters, mask0, mask1, tol)  # fp32 under autocast
+        m0, m1, s0, s1 = filter_matches(log_p, self.conf["match_threshold"], mask0, mask1)
+        return {
+            "matches0": m0, "matches1": m1, "matching_scores0": s0, "matching_scores1": s1,
+            "log_assignment": log_p,
+            "group_probs0": probs0, "group_probs1": probs1,
+            "log_group_probs0": logp0, "log_group_probs1": logp1,
+            "groups0": probs0.argmax(-1) if M else torch.zeros(B, 0, dtype=torch.long, device=f0.device),
+            "groups1": probs1.argmax(-1) if N else torch.zeros(B, 0, dtype=torch.long, device=f1.device),
+            "group_tokens0": g0, "group_tokens1": g1,
+        }
+
+    def loss(self, pred: dict, data: dict) -> dict:
+        """Loss_m + lambda_g Loss_g per pair. data: gt_matches0 [B, M], gt_matches1 [B, N]
+        (index, -1 unmatched, -2 ignored). -> {"total", "match", "group"} each [B]."""
+        gt0, gt1 = data["gt_matches0"].long(), data["gt_matches1"].long()
+        lm = match_loss(pred["log_assignment"], gt0, gt1)
+        lg = group_loss(pred["log_group_probs0"], pred["log_group_probs1"], gt0, gt1)
+        return {"total": lm + self.conf["lambda_group"] * lg, "match": lm, "group": lg}

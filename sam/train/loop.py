@@ -1,0 +1,276 @@
+"""The training loop: config-driven, exact resume, optional DDP. Used by `samcli train` and ablations.
+
+A run directory holds config.yaml, metrics.jsonl, checkpoint_last.pt / checkpoint_best.pt,
+model.safetensors (the final weights) and curves.png.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..config import dump_config
+from ..data.pairs import PairDataset, collate, to_model_input
+from ..eval.homography import pair_match_counts, summarize
+from ..io.atomic import write_text_atomic
+from ..io.weights import save_weights
+from ..model import SAM
+from . import distributed as dist_utils
+from .checkpoint import load_checkpoint, save_checkpoint
+
+
+def lr_factor(step: int, warmup: int, total: int, schedule: str, min_ratio: float) -> float:
+    """Linear warm-up then cosine decay (or constant), as a multiple of the base learning rate."""
+    if warmup > 0 and step < warmup:
+        return (step + 1) / warmup
+    if schedule == "constant" or total <= warmup:
+        return 1.0
+    progress = min(1.0, (step - warmup) / max(1, total - warmup))
+    return min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
+
+
+class BatchOrder:
+    """Step -> sample indices, a pure function of (seed, step, rank): resuming at step s replays the data
+    order exactly, and ranks see disjoint shards of each epoch's permutation."""
+
+    def __init__(self, n: int, batch_size: int, seed: int, rank: int = 0, world: int = 1):
+        self.n, self.bs, self.seed, self.rank, self.world = n, batch_size, seed, rank, world
+        self.steps_per_epoch = max(1, (n // world) // batch_size)
+        if n // world < batch_size:
+            raise ValueError(f"{n} training pairs are fewer than one batch of {batch_size} per process")
+        self._cache = (None, None)
+
+    def __call__(self, step: int) -> list[int]:
+        epoch, b = divmod(step, self.steps_per_epoch)
+        if self._cache[0] != epoch:
+            g = torch.Generator().manual_seed(self.seed * 1_000_003 + epoch)
+            perm = torch.randperm(self.n, generator=g).tolist()
+            self._cache = (epoch, perm[self.rank::self.world])
+        return self._cache[1][b * self.bs:(b + 1) * self.bs]
+
+
+def to_device(batch: dict, device) -> dict:
+    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+@torch.no_grad()
+def validate(model: SAM, dataset: PairDataset, num_pairs: int, batch_size: int, device) -> dict:
+    """Precision / recall / F1 at 3 px on the first `num_pairs` pairs (eval mode, no Gumbel noise)."""
+    was_training = model.training
+    model.eval()
+    per_pair = []
+    n = min(num_pairs, len(dataset))
+    for start in range(0, n, batch_size):
+        batch = collate([dataset[i] for i in range(start, min(n, start + batch_size))])
+        pred = model(to_model_input(to_device(batch, device)))
+        for b in range(len(batch["H_0to1"])):
+            per_pair.append(pair_match_counts(batch["keypoints0"][b].numpy(), batch["keypoints1"][b].numpy(),
+                                              pred["matches0"][b].cpu().numpy(), batch["gt_matches0"][b].numpy(),
+                                              batch["H_0to1"][b].numpy()))
+    model.train(was_training)
+    s = summarize(per_pair)
+    return {"precision": s["precision"], "recall": s["recall"], "f1": s["f1"]}
+
+
+def _read_metrics(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            break  # a line cut by a crash: drop it and what follows
+    return out
+
+
+def plot_curves(metrics: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..io.atomic import atomic_output
+
+    train = [m for m in metrics if "loss" in m]
+    val = [m for m in metrics if "f1" in m]
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+    if train:
+        steps = np.array([m["step"] for m in train])
+        loss = np.array([m["loss"] for m in train])
+        ax[0].plot(steps, loss, lw=0.6, alpha=0.5, label="loss")
+        if len(loss) > 10:
+            k = max(1, len(loss) // 30)
+            ax[0].plot(steps[k - 1:], np.convolve(loss, np.ones(k) / k, "valid"), lw=1.5, label="smoothed")
+        ax[0].set_xlabel("step"), ax[0].set_ylabel("Loss_m + Loss_g"), ax[0].legend()
+    if val:
+        for key in ("precision", "recall", "f1"):
+            ax[1].plot([m["step"] for m in val], [m[key] for m in val], marker="o", ms=3, label=key)
+        ax[1].set_xlabel("step"), ax[1].set_ylabel("% at 3 px (val)"), ax[1].legend()
+    fig.tight_layout()
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+class Trainer:
+    def __init__(self, cfg: dict, out_dir, resume: bool = False, quiet: bool = False, overwrite: bool = False):
+        self.out = Path(out_dir)
+        self.quiet = quiet
+        self.rank, self.world = dist_utils.init_distributed()
+        last = self.out / "checkpoint_last.pt"
+        self.start_step, self.best_f1, ckpt = 0, -1.0, None
+        if resume:
+            if not last.is_file():
+                raise FileNotFoundError(f"nothing to resume: {last} does not exist")
+            ckpt = load_checkpoint(last)
+            max_steps = cfg["train"].get("max_steps")
+            cfg = ckpt["config"]
+            cfg["train"]["max_steps"] = max_steps if max_steps is not None else cfg["train"]["max_steps"]
+            self.start_step, self.best_f1 = int(ckpt["step"]), float(ckpt["best_f1"])
+        elif last.is_file() and not overwrite:
+            raise FileExistsError(f"{self.out} already holds a run: pass --resume to continue it or --overwrite")
+        self.cfg = cfg
+        tc = cfg["train"]
+        if not cfg["data"]["train"]:
+            raise ValueError("no training data: pass --data PAIRS.h5")
+        if tc["num_threads"]:
+            torch.set_num_threads(int(tc["num_threads"]))
+        dev = tc["device"]
+        self.device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if dev == "auto" else dev)
+        torch.manual_seed(tc["seed"] + self.rank)
+        self.train_set = PairDataset(cfg["data"]["train"], cfg["data"]["max_train_pairs"])
+        self.val_set = PairDataset(cfg["data"]["val"]) if cfg["data"]["val"] else None
+        dim = int(self.train_set.attrs.get("descriptor_dim", cfg["model"]["input_dim"]))
+        if dim != cfg["model"]["input_dim"]:
+            raise ValueError(f"the data has {dim}-d descriptors but model.input_dim is {cfg['model']['input_dim']}")
+        self.order = BatchOrder(len(self.train_set), tc["batch_size"], tc["seed"], self.rank, self.world)
+        spe = self.order.steps_per_epoch
+        self.total_steps = int(tc["schedule_steps"] or tc["epochs"] * spe)
+        self.stop_step = min(self.total_steps, int(tc["max_steps"])) if tc["max_steps"] else self.total_steps
+        warmup = int(tc["warmup_steps"] if tc["warmup_steps"] is not None else tc["warmup_epochs"] * spe)
+
+        self.model = SAM(cfg["model"]).to(self.device)
+        params_decay = [p for n, p in self.model.named_parameters() if p.ndim >= 2]
+        params_other = [p for n, p in self.model.named_parameters() if p.ndim < 2]
+        self.optimizer = torch.optim.AdamW([{"params": params_decay, "weight_decay": tc["weight_decay"]},
+                                            {"params": params_other, "weight_decay": 0.0}], lr=tc["lr"])
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, lambda s: lr_factor(s, warmup, self.total_steps, tc["schedule"], tc["min_lr_ratio"]))
+        if ckpt is not None:
+            self.model.load_state_dict(ckpt["model"])
+            self.optimizer.load_state_dict(ckpt["optimizer"])
+            self.scheduler.load_state_dict(ckpt["scheduler"])
+            torch.set_rng_state(ckpt["rng_torch"])
+            if "rng_cuda" in ckpt and torch.cuda.is_available():
+                torch.cuda.set_rng_state_all(ckpt["rng_cuda"])
+        self.net = self.model
+        if self.world > 1:
+            self.net = torch.nn.parallel.DistributedDataParallel(
+                self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None,
+                find_unused_parameters=True)
+        if tc["compile"]:
+            self.net = torch.compile(self.net)
+        self.metrics_path = self.out / "metrics.jsonl"
+        if dist_utils.is_main(self.rank):
+            self.out.mkdir(parents=True, exist_ok=True)
+            write_text_atomic(self.out / "config.yaml", dump_config(cfg))
+            # Steps logged after the checkpoint we resume from are replayed: drop them.
+            kept = [m for m in _read_metrics(self.metrics_path) if m.get("step", -1) < self.start_step] if resume else []
+            write_text_atomic(self.metrics_path, "".join(json.dumps(m) + "\n" for m in kept))
+
+    # ------------------------------------------------------------------
+    def _log(self, record: dict):
+        if dist_utils.is_main(self.rank):
+            with open(self.metrics_path, "a") as f:
+                f.write(json.dumps(record) + "\n")
+
+    def _checkpoint(self, step: int, best: bool = False):
+        if not dist_utils.is_main(self.rank):
+            return
+        save_checkpoint(self.out / "checkpoint_last.pt", self.model, self.optimizer, self.scheduler, step, self.best_f1, self.cfg)
+        if best:
+            save_checkpoint(self.out / "checkpoint_best.pt", self.model, self.optimizer, self.scheduler, step, self.best_f1, self.cfg)
+
+    def train_step(self, step: int) -> float | None:
+        tc = self.cfg["train"]
+        batch = to_device(collate([self.train_set[i] for i in self.order(step)]), self.device)
+        use_bf16 = tc["bf16"] and self.device.type == "cuda"
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=use_bf16):
+            pred = self.net(to_model_input(batch))
+            losses = self.model.loss(pred, batch)
+        loss = losses["total"].mean()
+        self.optimizer.zero_grad(set_to_none=True)
+        finite = torch.isfinite(loss).to(torch.float32)
+        finite = dist_utils.all_reduce_mean(finite)
+        if finite.item() < 1.0:  # every rank skips together, so the weights stay identical
+            self.scheduler.step()
+            return None
+        loss.backward()
+        if tc["grad_clip"]:
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), tc["grad_clip"])
+        self.optimizer.step()
+        self.scheduler.step()
+        return float(dist_utils.all_reduce_mean(loss.detach()).item())
+
+    def run(self) -> dict:
+        tc = self.cfg["train"]
+        main = dist_utils.is_main(self.rank)
+        progress = None
+        if main and not self.quiet:
+            from samcli.common import progress_bar
+
+            progress = progress_bar()
+            progress.start()
+            task = progress.add_task("train", total=self.stop_step, completed=self.start_step, info="")
+        t_last, n_last, recent = time.time(), 0, []
+        self.model.train()
+        last_val = None
+        for step in range(self.start_step, self.stop_step):
+            loss = self.train_step(step)
+            done = step + 1
+            if loss is None:
+                self._log({"step": done, "skipped": "non-finite loss"})
+            else:
+                recent.append(loss)
+            n_last += tc["batch_size"] * self.world
+            if done % tc["log_every"] == 0 or done == self.stop_step:
+                dt = max(time.time() - t_last, 1e-9)
+                rec = {"step": done, "loss": float(np.mean(recent)) if recent else float("nan"),
+                       "lr": self.optimizer.param_groups[0]["lr"], "pairs_per_s": n_last / dt, "time": time.time()}
+                self._log(rec)
+                if self.quiet and main:
+                    print(f"step {done}/{self.stop_step} loss {rec['loss']:.4f} lr {rec['lr']:.2e} {rec['pairs_per_s']:.1f} pairs/s", flush=True)
+                if progress:
+                    progress.update(task, completed=done, info=f"loss {rec['loss']:.3f} · {rec['pairs_per_s']:.1f} pairs/s")
+                t_last, n_last, recent = time.time(), 0, []
+            is_best = False
+            if self.val_set is not None and (done % tc["val_every"] == 0 or done == self.stop_step) and main:
+                last_val = validate(self.model, self.val_set, self.cfg["data"]["val_pairs"], tc["batch_size"], self.device)
+                self._log({"step": done, **last_val})
+                if last_val["f1"] > self.best_f1:
+                    self.best_f1, is_best = last_val["f1"], True
+                plot_curves(_read_metrics(self.metrics_path), self.out / "curves.png")
+                t_last, n_last = time.time(), 0  # validation time is not training throughput
+                if self.quiet:
+                    print(f"val step {done}: P {last_val['precision']:.1f} R {last_val['recall']:.1f} F1 {last_val['f1']:.1f}", flush=True)
+            if done % tc["checkpoint_every"] == 0 or done == self.stop_step or is_best:
+                self._checkpoint(done, best=is_best)
+        if progress:
+            progress.stop()
+        if main:
+            best = self.out / "checkpoint_best.pt"
+            features = str(self.train_set.attrs.get("features", "rootsift"))
+            save_weights(self.model, self.out / "model.safetensors", {"step": self.stop_step, "features": features})
+            if best.is_file():  # the release candidate: the best validation F1
+                b = load_checkpoint(best)
+                m = SAM(self.cfg["model"])
+                m.load_state_dict(b["model"])
+                save_weights(m, self.out / "model_best.safetensors", {"step": b["step"], "val_f1": b["best_f1"], "features": features})
+            plot_curves(_read_metrics(self.metrics_path), self.out / "curves.png")
+        dist_utils.barrier()
+        return {"steps": self.stop_step, "best_f1": self.best_f1, "last_val": last_val}

@@ -1,0 +1,57 @@
+"""`samcli match IMG0 IMG1`: match one pair, draw it, print a summary."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from .common import console, err_console, user_errors
+
+
+@user_errors
+def match(
+    image0: Path = typer.Argument(..., help="First image."),
+    image1: Path = typer.Argument(..., help="Second image."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Picture of the matches (PNG/JPG)."),
+    weights: Optional[Path] = typer.Option(None, "--weights", help="SAM safetensors (default: shipped SIFT model)."),
+    max_keypoints: int = typer.Option(1024, "--max-keypoints", min=1),
+    threshold: Optional[float] = typer.Option(None, "--threshold", min=0.0, max=1.0, help="Match threshold θ."),
+    resize: Optional[int] = typer.Option(None, "--resize", min=16, help="Resize the long side before extraction."),
+    ransac: str = typer.Option("homography", "--ransac", help="homography | fundamental | none"),
+    ransac_threshold: Optional[float] = typer.Option(None, "--ransac-threshold", min=0.0),
+    save: Optional[Path] = typer.Option(None, "--save", help="Write matches to .npz, .json or .h5."),
+    groups: bool = typer.Option(True, "--groups/--no-groups", help="Add the group view below the matches."),
+    superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights"),
+):
+    """Match two images with SAM; keypoints and matches in original-image pixels."""
+    from rich.table import Table
+
+    from sam.io.images import read_image
+    from sam.matching import Matcher
+    from sam.viz import draw_result, save_image
+
+    if ransac not in ("homography", "fundamental", "none"):
+        raise ValueError(f"--ransac must be homography, fundamental or none, not '{ransac}'")
+    if save is not None and save.suffix.lower() not in (".npz", ".json", ".h5"):
+        raise ValueError(f"--save must end in .npz, .json or .h5, not '{save.suffix}'")
+    img0, img1 = read_image(image0, grayscale=False), read_image(image1, grayscale=False)
+    matcher = Matcher(weights, max_keypoints, threshold, superpoint_weights=str(superpoint_weights) if superpoint_weights else None)
+    result = matcher.match(img0, img1, resize, ransac, ransac_threshold)
+    for notice in result.notices:
+        err_console.print(f"[yellow]notice:[/] {notice}")
+    s = result.summary()
+    table = Table(title=f"{image0.name} ↔ {image1.name}", show_header=False)
+    table.add_row("keypoints", f"{s['keypoints0']} / {s['keypoints1']}")
+    table.add_row("matches", str(s["matches"]))
+    if s["inliers"] is not None:
+        table.add_row(f"{ransac} inliers", f"{s['inliers']} ({100 * s['inliers'] / max(1, s['matches']):.0f}%)")
+    for stage, ms in s["timings_ms"].items():
+        table.add_row(f"time {stage}", f"{ms:.0f} ms")
+    console.print(table)
+    if out:
+        save_image(out, draw_result(img0, img1, result, groups=groups))
+        console.print(f"picture -> {out}")
+    if save:
+        result.save(save)
+        console.print(f"matches -> {save}")
