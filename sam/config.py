@@ -16,6 +16,15 @@ DEFAULT_CONFIG = {
         "val": None,
         "max_train_pairs": None,
         "val_pairs": 200,        # pairs used for the periodic validation
+        "format": "pairs",       # pairs (h5 of `prepare homography`) | megadepth (index of `prepare megadepth`)
+        "megadepth": {           # options of data.format megadepth (sam.data.build_dataset)
+            "root": None,        # dataset root (default: the one stored in the index)
+            "long_side": 960,    # images resized to this long side (paper: 960x720)
+            "num_keypoints": 1024,
+            "features": "rootsift",
+            "cache": None,       # features.h5 of `prepare megadepth --features-cache` (else extracted on the fly)
+            "superpoint_weights": None,
+        },
     },
     "train": {
         "seed": 0,
@@ -38,6 +47,7 @@ DEFAULT_CONFIG = {
         "bf16": False,           # CUDA autocast
         "compile": False,        # torch.compile (CUDA)
         "device": "auto",
+        "log_samples": False,    # each rank writes the sample indices it trained on (DDP checks)
     },
 }
 

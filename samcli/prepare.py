@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import List, Optional
+from typing import List, Optional, Tuple
 
 import typer
 
@@ -61,3 +61,87 @@ def homography(
         err_console.print(f"[yellow]notice:[/] skipped {report['textureless']} photos with too little texture")
     parts = [f"{k}: {v['pairs']} pairs" for k, v in report.items() if isinstance(v, dict)]
     console.print(f"{report['train_images']} train / {report['val_images']} val photos; " + ", ".join(parts))
+
+
+@app.command("megadepth")
+@user_errors
+def megadepth(
+    root: Path = typer.Option(..., "--root", help="Dataset root; all paths of the index are relative to it."),
+    out: Path = typer.Option(..., "--out", help="Index to write (.npz)."),
+    scene_info: Optional[Path] = typer.Option(None, "--scene-info", help="Folder of D2-Net scene_info .npz files (else: COLMAP models below ROOT)."),
+    overlap: Tuple[float, float] = typer.Option((0.1, 0.7), "--overlap", help="Pairs with overlap in (LO, HI]."),
+    pairs_per_scene: int = typer.Option(200, "--pairs-per-scene", min=1),
+    scenes: Optional[List[str]] = typer.Option(None, "--scenes", help="Only these scenes (repeatable, or comma-separated)."),
+    scenes_file: Optional[Path] = typer.Option(None, "--scenes-file", help="Only the scenes listed in this file, one per line."),
+    bins: int = typer.Option(3, "--bins", min=1, help="Equal-width overlap bins sampled evenly."),
+    max_scale_ratio: Optional[float] = typer.Option(None, "--max-scale-ratio", min=1.0, help="Drop pairs whose apparent scale differs more."),
+    seed: int = typer.Option(0, "--seed"),
+    trust_pickle: bool = typer.Option(False, "--trust-pickle", help="Allow scene_info files that store Python objects (D2-Net's do)."),
+    features_cache: Optional[Path] = typer.Option(None, "--features-cache", help="Also extract features of all index images into this h5."),
+    features: str = typer.Option("rootsift", "--features", help="Features of --features-cache."),
+    num_keypoints: int = typer.Option(1024, "--num-keypoints", min=1, help="Keypoints per image of --features-cache."),
+    long_side: int = typer.Option(960, "--long-side", min=0, help="Image long side of --features-cache (0: original)."),
+    superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights"),
+    overwrite: bool = typer.Option(False, "--overwrite"),
+):
+    """Index of MegaDepth pairs: scene info (D2-Net .npz or COLMAP sparse model + depth .h5), overlap-binned pairs."""
+    from sam.data.megadepth import cache_features, prepare_megadepth
+
+    names = [n.strip() for item in (scenes or []) for n in item.split(",") if n.strip()]
+    if scenes_file is not None:
+        if not scenes_file.is_file():
+            raise FileNotFoundError(f"scenes file not found: {scenes_file}")
+        names += [line.split("#", 1)[0].strip() for line in scenes_file.read_text().splitlines()]
+        names = [n for n in names if n]
+        if not names:
+            raise ValueError(f"{scenes_file} lists no scenes")
+    if features_cache is not None and features_cache.exists() and not overwrite:
+        raise FileExistsError(f"{features_cache} exists (use --overwrite to replace it)")
+    with progress_bar() as bar:
+        task = bar.add_task("scenes", total=None, info="")
+        report = prepare_megadepth(root, out, scene_info, tuple(overlap), pairs_per_scene, names or None, bins, seed,
+                                   max_scale_ratio, trust_pickle, overwrite,
+                                   on_start=lambda n: bar.update(task, total=n),
+                                   progress=lambda name, k: bar.update(task, advance=1, info=f"{name}: {k} pairs"))
+    for path, reason in report["skipped"][:5]:
+        err_console.print(f"[yellow]skipped:[/] {path} ({reason})", highlight=False)
+    if len(report["skipped"]) > 5:
+        err_console.print(f"[yellow]skipped:[/] ... {len(report['skipped']) - 5} more images (listed in the index)")
+    for name, reason in report["failed_scenes"]:
+        err_console.print(f"[yellow]scene skipped:[/] {name}: {reason}", highlight=False)
+    if report["empty_scenes"]:
+        err_console.print(f"[yellow]notice:[/] no pair in the overlap range for {len(report['empty_scenes'])} scene(s)")
+    console.print(f"{report['scenes']} scenes, {report['images']} images, {report['pairs']} pairs -> {out}")
+    if features_cache is not None:
+        with progress_bar() as bar:
+            task = bar.add_task("features", total=report["images"], info="")
+            cache = cache_features(out, features_cache, root, long_side or None, num_keypoints, features,
+                                   str(superpoint_weights) if superpoint_weights else None, progress=lambda: bar.advance(task))
+        console.print(f"features of {cache['images'] - len(cache['failed'])} images -> {features_cache}")
+
+
+@app.command("synthetic-scene")
+@user_errors
+def synthetic_scene(
+    out: Path = typer.Option(..., "--out", help="Output folder (MegaDepth layout)."),
+    views: int = typer.Option(6, "--views", min=1, help="Cameras: an arc of decreasing overlap, plus one looking away."),
+    seed: int = typer.Option(0, "--seed"),
+    size: Tuple[int, int] = typer.Option((640, 480), "--size", help="Image width and height."),
+    name: str = typer.Option("synthetic", "--name", help="Scene name (folder below OUT)."),
+    textures: str = typer.Option("auto", "--textures", help="auto (system wallpapers, else procedural) | procedural | a photo folder."),
+    overwrite: bool = typer.Option(False, "--overwrite"),
+):
+    """Render a small textured scene with exact depth and poses (images, depth .h5, COLMAP model, scene_info, GT pairs)."""
+    import numpy as np
+
+    from sam.data.synthetic_scene import make_scene
+
+    with progress_bar() as bar:
+        task = bar.add_task("views", total=views, info="")
+        report = make_scene(out, views, seed, tuple(size), name, textures, overwrite=overwrite, progress=lambda: bar.advance(task))
+    ov = np.minimum(report["overlap"], report["overlap"].T)
+    off = ov[~np.eye(len(ov), dtype=bool)]
+    span = f"overlap {off.min():.2f}..{off.max():.2f}" if len(off) else "one view"
+    procedural = sum(t == "procedural" for t in report["textures"])
+    console.print(f"{report['views']} views, {report['points3D']} 3D points, {span}, {report['pairs_gt']} GT pairs"
+                  f"{f' ({procedural} procedural textures)' if procedural else ''} -> {report['scene_dir']}")

@@ -37,7 +37,7 @@ def source_group(path: Path) -> str:
     for token in ("-dark", "_dark", "-light", "_light", "-night", "-day", "-morning", "-evening"):
         stem = stem.replace(token, "")
     stem = re.sub(r"[-_][dl]$", "", stem)  # GNOME's NAME-d / NAME-l pairs
-    return stem.rstrip("0123456789-_x")
+    return re.sub(r"[-_]?\d+x\d+$", "", stem)  # NAME-1920x1080
 
 
 def split_by_source(images: list[Path], val_fraction: float, seed: int):
@@ -48,10 +48,11 @@ def split_by_source(images: list[Path], val_fraction: float, seed: int):
     for p in images:
         h = hashlib.sha1(f"{seed}:{source_group(p)}".encode()).digest()
         (val if int.from_bytes(h[:4], "little") / 2**32 < val_fraction else train).append(p)
-    if not val and len(images) > 1:  # tiny folders: still hold one group out
-        first = source_group(images[0])
-        val = [p for p in images if source_group(p) == first]
-        train = [p for p in images if source_group(p) != first]
+    groups = sorted({source_group(p) for p in images})
+    if len(groups) > 1 and (not val or not train):  # tiny folders: one group out, the rest in
+        held = groups[0]
+        val = [p for p in images if source_group(p) == held]
+        train = [p for p in images if source_group(p) != held]
     return train, val
 
 
@@ -133,6 +134,8 @@ def write_pairs(out: Path, images: list[Path], num_pairs: int, num_keypoints: in
                 cfg: HomographyConfig, seed: int, workers: int = 1, store_images: bool = False,
                 split: str = "train", superpoint_weights: str | None = None, progress=None) -> dict:
     """Generate `num_pairs` pairs from `images` into `out` (atomically). Returns counts."""
+    if not images:
+        raise ImageError(f"no photos left for the {split} split")
     # Consecutive pairs share a photo, so each worker decodes each photo about once.
     tasks = [(i, str(images[i * len(images) // num_pairs]), seed) for i in range(num_pairs)]
     init = (features, num_keypoints, cfg.to_dict(), superpoint_weights)

@@ -23,8 +23,9 @@ class Features:
         return len(self.keypoints)
 
     def scaled(self, sx: float, sy: float, image_size: tuple[int, int]) -> "Features":
-        """The same features with keypoints mapped to another resolution (e.g. back to the original image)."""
-        kpts = self.keypoints * np.array([sx, sy], dtype=np.float32)
+        """The same features with keypoints mapped to another resolution (e.g. back to the original image).
+        Pixel centres sit at integer coordinates (OpenCV, hloc), hence the half-pixel shift."""
+        kpts = (self.keypoints + 0.5) * np.array([sx, sy], dtype=np.float32) - 0.5
         return Features(kpts.astype(np.float32), self.scores, self.descriptors, image_size)
 
 

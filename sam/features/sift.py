@@ -7,13 +7,24 @@ import numpy as np
 from .base import Extractor, Features, to_gray
 
 
+def _fill_empty(desc: np.ndarray) -> np.ndarray:
+    """A point in a flat region has an all-zero SIFT vector: make it uniform so every descriptor is unit-norm."""
+    empty = np.abs(desc).sum(axis=1) < 1e-6
+    if empty.any():
+        desc = desc.copy()
+        desc[empty] = 1.0
+    return desc
+
+
 def root_sift(desc: np.ndarray) -> np.ndarray:
     """RootSIFT (Arandjelovic & Zisserman): L1-normalise, square root -> unit L2 norm."""
+    desc = _fill_empty(desc)
     desc = desc / (np.abs(desc).sum(axis=1, keepdims=True) + 1e-8)
     return np.sqrt(np.maximum(desc, 0)).astype(np.float32)
 
 
 def l2_normalise(desc: np.ndarray) -> np.ndarray:
+    desc = _fill_empty(desc)
     return (desc / (np.linalg.norm(desc, axis=1, keepdims=True) + 1e-8)).astype(np.float32)
 
 

@@ -35,7 +35,11 @@ class _PointBatchNorm(nn.BatchNorm1d):
 
     def forward(self, x):
         shape = x.shape
-        return super().forward(x.reshape(-1, shape[-1])).reshape(shape)
+        flat = x.reshape(-1, shape[-1])
+        if self.training and flat.shape[0] < 2:  # batch statistics need two points: use the running ones
+            return nn.functional.batch_norm(flat, self.running_mean, self.running_var, self.weight, self.bias,
+                                            False, 0.0, self.eps).reshape(shape)
+        return super().forward(flat).reshape(shape)
 
 
 class WavePositionEncoder(nn.Module):

@@ -198,7 +198,10 @@ class Trainer:
 
     def train_step(self, step: int) -> float | None:
         tc = self.cfg["train"]
-        batch = to_device(collate([self.train_set[i] for i in self.order(step)]), self.device)
+        indices = self.order(step)
+        if tc["log_samples"]:
+            self.samples_seen.extend(indices)
+        batch = to_device(collate([self.train_set[i] for i in indices]), self.device)
         use_bf16 = tc["bf16"] and self.device.type == "cuda"
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=use_bf16):
             pred = self.net(to_model_input(batch))
@@ -228,6 +231,7 @@ class Trainer:
             progress.start()
             task = progress.add_task("train", total=self.stop_step, completed=self.start_step, info="")
         t_last, n_last, recent = time.time(), 0, []
+        self.samples_seen = []
         self.model.train()
         last_val = None
         for step in range(self.start_step, self.stop_step):
@@ -272,5 +276,11 @@ class Trainer:
                 m.load_state_dict(b["model"])
                 save_weights(m, self.out / "model_best.safetensors", {"step": b["step"], "val_f1": b["best_f1"], "features": features})
             plot_curves(_read_metrics(self.metrics_path), self.out / "curves.png")
+        if tc["log_samples"]:
+            import hashlib
+
+            digest = hashlib.sha256(b"".join(v.detach().cpu().numpy().tobytes() for v in self.model.state_dict().values()))
+            write_text_atomic(self.out / f"samples_rank{self.rank}.json",
+                              json.dumps({"samples": self.samples_seen, "weights_sha256": digest.hexdigest()}))
         dist_utils.barrier()
         return {"steps": self.stop_step, "best_f1": self.best_f1, "last_val": last_val}

@@ -1,0 +1,51 @@
+"""`samcli match-pairs PAIRS.txt --image-dir DIR --features features.h5 --matches matches.h5`: hloc files."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from .common import console, err_console, progress_bar, user_errors
+
+
+@user_errors
+def match_pairs(
+    pairs: Path = typer.Argument(..., help="Pairs file: one 'name0 name1' per line ('#' comments, extra columns ignored)."),
+    image_dir: Path = typer.Option(..., "--image-dir", help="Folder the image names are relative to."),
+    features: Path = typer.Option(..., "--features", help="hloc features.h5 (reused and extended if it exists)."),
+    matches: Path = typer.Option(..., "--matches", help="hloc matches.h5 (pairs already there are skipped)."),
+    weights: Optional[Path] = typer.Option(None, "--weights", help="SAM safetensors (default: shipped SIFT model)."),
+    max_keypoints: int = typer.Option(1024, "--max-keypoints", min=1),
+    batch_size: int = typer.Option(4, "--batch-size", min=1, help="Pairs per model call (padded with masks)."),
+    resize: Optional[int] = typer.Option(None, "--resize", min=16, help="Resize the long side before extraction."),
+    threshold: Optional[float] = typer.Option(None, "--threshold", min=0.0, max=1.0, help="Match threshold θ."),
+    superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights", help="superpoint_v1.pth, for SuperPoint models."),
+    device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
+):
+    """Match every pair of a pairs file into hloc's features.h5 / matches.h5 (resumable)."""
+    import torch
+
+    from sam.batch import match_pairs as run
+
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
+        raise ValueError(f"--device must be auto, cpu or cuda, not '{device}'")
+    with progress_bar(transient=False) as bar:
+        tasks = {}
+
+        def progress(stage: str, done: int, total: int):
+            if stage not in tasks:
+                tasks[stage] = bar.add_task(stage, total=total, info="")
+            bar.update(tasks[stage], completed=done)
+
+        report = run(pairs, image_dir, features, matches, weights=weights, max_keypoints=max_keypoints,
+                     batch_size=batch_size, resize=resize, threshold=threshold,
+                     superpoint_weights=str(superpoint_weights) if superpoint_weights else None, device=device,
+                     progress=progress)
+    for notice in report.notices:
+        err_console.print(f"[yellow]notice:[/] {notice}")
+    console.print(f"{report.pairs} pairs: {report.matched} matched, {report.inverted} from their reverse, "
+                  f"{report.skipped} already in {matches}; features: {report.extracted} extracted, "
+                  f"{report.reused_features} reused from {features}")

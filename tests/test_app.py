@@ -1,0 +1,273 @@
+"""The Gradio app: the handler as a plain function, `python app.py` served locally and called with
+gradio_client, and the page driven in Debian's Chromium by Playwright."""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+from urllib.parse import urljoin
+
+import cv2
+import numpy as np
+import pytest
+
+os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")
+gr = pytest.importorskip("gradio")
+
+from sam.webapp import PICTURE_HEIGHT, get_matcher, headline, run_match  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+IMG0, IMG1 = ROOT / "assets" / "graf1.png", ROOT / "assets" / "graf3.png"
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+STATS_FIELDS = {"keypoints0", "keypoints1", "matches", "inliers", "ransac", "timings_ms", "notices"}
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    """A tiny untrained SAM that starts at mutual NN (sharp scores), so the graffiti pair gets matches."""
+    import torch
+
+    from sam import SAM
+    from sam.io.weights import save_weights
+
+    torch.manual_seed(0)
+    model = SAM(input_dim=128, descriptor_dim=64, n_layers=1, num_heads=2, nn_init=True, alpha_init=300.0,
+                sinkhorn_iterations=20)
+    path = tmp_path_factory.mktemp("weights") / "tiny.safetensors"
+    save_weights(model, path, {"features": "rootsift"})
+    return path
+
+
+def _expected_width(paths, height=PICTURE_HEIGHT):
+    sizes = [cv2.imread(str(p)).shape[:2] for p in paths]
+    return sum(round(w * height / h) for h, w in sizes)
+
+
+def _is_picture(img: np.ndarray, min_height: int, min_width: int):
+    assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
+    assert img.shape[0] >= min_height and img.shape[1] >= min_width, img.shape
+    assert img.std() > 10, "picture is (nearly) a flat colour"
+
+
+# ------------------------------------------------------------------------------------------ handler
+def test_handler_outputs_real_pictures_stats_and_file(weights):
+    matches_pic, groups_pic, stats, saved = run_match(str(IMG0), str(IMG1), 256, 0.2, "homography", 3.0, 0, "npz", weights)
+    width = _expected_width([IMG0, IMG1])
+    for pic in (matches_pic, groups_pic):
+        _is_picture(pic, PICTURE_HEIGHT, width)
+        assert pic.shape[1] <= width + 16  # the two images side by side plus a small gap
+    assert STATS_FIELDS <= set(stats)
+    assert stats["keypoints0"] == stats["keypoints1"] == 256
+    assert stats["matches"] > 0 and 0 < stats["inliers"] <= stats["matches"]
+    assert set(stats["timings_ms"]) == {"load", "features", "matching", "ransac"}
+    assert stats["image_size0"] == [800, 640] and stats["parameters"]["max_keypoints"] == 256
+    json.dumps(stats)  # the JSON output must be serialisable
+    with np.load(saved) as z:
+        assert len(z["keypoints0"]) == stats["keypoints0"] and len(z["matches"]) == stats["matches"]
+        assert int(z["inliers"].sum()) == stats["inliers"]
+        assert z["keypoints0"][:, 0].max() > 600  # original pixels of the 800 px wide image
+    assert f"{stats['inliers']} homography inliers" in headline(stats)
+
+
+def test_handler_draws_with_the_library(weights):
+    """The pictures are exactly sam.viz's drawings of sam.matching's result (no second implementation)."""
+    from sam.io.images import read_image
+    from sam.viz import draw_groups, draw_matches
+
+    matches_pic, groups_pic, _, _ = run_match(str(IMG0), str(IMG1), 256, 0.2, "homography", 3.0, 0, "npz", weights)
+    img0, img1 = read_image(IMG0, grayscale=False), read_image(IMG1, grayscale=False)
+    matcher = get_matcher(weights, 256)
+    result = matcher.match(img0, img1, None, "homography", 3.0)
+    assert np.array_equal(matches_pic, cv2.cvtColor(draw_matches(img0, img1, result, PICTURE_HEIGHT), cv2.COLOR_BGR2RGB))
+    assert np.array_equal(groups_pic, cv2.cvtColor(draw_groups(img0, img1, result, PICTURE_HEIGHT), cv2.COLOR_BGR2RGB))
+
+
+@pytest.mark.filterwarnings("ignore:no matches above")
+def test_handler_parameters_change_the_result(weights, tmp_path):
+    _, _, strict, _ = run_match(str(IMG0), str(IMG1), 256, 0.9, "none", 3.0, 0, "json", weights)
+    _, _, lenient, _ = run_match(str(IMG0), str(IMG1), 256, 0.01, "none", 3.0, 0, "json", weights)
+    assert strict["matches"] < lenient["matches"]  # θ reaches the model
+    _, _, loose, saved = run_match(str(IMG0), str(IMG1), 128, 0.05, "fundamental", 1.0, 320, "json", weights)
+    assert strict["inliers"] is None and strict["ransac"] == "none"
+    assert loose["keypoints0"] <= 128 and loose["ransac"] == "fundamental" and loose["parameters"]["resize"] == 320
+    doc = json.loads(Path(saved).read_text())
+    assert doc["summary"]["matches"] == loose["matches"] and len(doc["matches"]) == loose["matches"]
+    assert np.max(doc["keypoints0"], axis=0)[0] > 320  # resized for extraction, reported in original pixels
+
+
+def test_matchers_are_cached_by_weights_and_keypoints(weights):
+    assert get_matcher(weights, 256) is get_matcher(str(weights), 256)
+    assert get_matcher(weights, 128) is not get_matcher(weights, 256)
+
+
+def test_handler_rejects_bad_input_with_gr_error(weights, tmp_path):
+    with pytest.raises(gr.Error, match="upload the first image"):
+        run_match(None, str(IMG1), weights=weights)
+    with pytest.raises(gr.Error, match="upload the second image"):
+        run_match(str(IMG0), None, weights=weights)
+    bad = tmp_path / "notes.png"
+    bad.write_text("this is not a picture")
+    with pytest.raises(gr.Error, match="not a readable image: notes.png"):
+        run_match(str(bad), str(IMG1), weights=weights)
+    with pytest.raises(gr.Error, match="RANSAC"):
+        run_match(str(IMG0), str(IMG1), ransac="affine", weights=weights)
+    with pytest.raises(gr.Error, match="threshold θ must be in"):
+        run_match(str(IMG0), str(IMG1), match_threshold=1.5, weights=weights)
+    with pytest.raises(gr.Error, match="weights not found"):
+        run_match(str(IMG0), str(IMG1), weights=tmp_path / "missing.safetensors")
+
+
+def test_handler_notices_resize_and_no_keypoints(weights, tmp_path):
+    big = tmp_path / "big.png"
+    img = cv2.imread(str(IMG0))
+    cv2.imwrite(str(big), cv2.resize(img, (2600, 2080)))
+    _, _, stats, _ = run_match(str(big), str(IMG1), 128, 0.2, "homography", 3.0, 0, "npz", weights)
+    assert any("resized" in n and "2600x2080" in n for n in stats["notices"]), stats["notices"]
+    assert stats["image_size0"] == [2600, 2080]
+
+    blank = tmp_path / "blank.png"
+    cv2.imwrite(str(blank), np.full((240, 320, 3), 128, np.uint8))
+    with pytest.warns(UserWarning, match="no keypoints"):  # gr.Warning outside a request is a warning
+        matches_pic, groups_pic, stats, _ = run_match(str(blank), str(IMG1), 128, 0.2, "homography", 3.0, 0, "npz", weights)
+    assert stats["keypoints0"] == 0 and stats["matches"] == 0 and stats["inliers"] == 0
+    _is_picture(matches_pic, PICTURE_HEIGHT, 2 * PICTURE_HEIGHT)
+
+
+# ------------------------------------------------------------------------------------------ served app
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _app_env(port=None):
+    env = {**os.environ, "GRADIO_ANALYTICS_ENABLED": "False", "OMP_NUM_THREADS": "1"}
+    if port is not None:
+        env["GRADIO_SERVER_PORT"] = str(port)
+    return env
+
+
+def _start_error(*args):
+    proc = subprocess.run([sys.executable, str(ROOT / "app.py"), "--port", str(_free_port()), *args],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT, env=_app_env())
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    return lines[0]
+
+
+def test_app_fails_at_start_with_one_line_for_missing_or_bad_weights(tmp_path):
+    missing = tmp_path / "nope.safetensors"
+    assert _start_error("--weights", str(missing)) == f"error: weights not found: {missing}"
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"\x00" * 64)
+    assert "corrupt or unreadable safetensors" in _start_error("--weights", str(bad))
+
+
+def test_app_default_weights_are_the_library_default():
+    import importlib.util
+
+    from sam.io.weights import DEFAULT_WEIGHTS
+
+    spec = importlib.util.spec_from_file_location("sam_app_main", ROOT / "app.py")
+    app = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(app)
+    assert app.DEFAULT_WEIGHTS == DEFAULT_WEIGHTS
+    assert app.parse_args([]).weights == DEFAULT_WEIGHTS and app.parse_args([]).host == "127.0.0.1"
+    if not DEFAULT_WEIGHTS.exists():
+        assert "pass --weights PATH" in _start_error()
+
+
+@pytest.fixture(scope="module")
+def served_app(weights, tmp_path_factory):
+    """`python app.py --weights W` on 127.0.0.1 and a free port (given by GRADIO_SERVER_PORT); stopped after."""
+    port = _free_port()
+    log = tmp_path_factory.mktemp("app") / "app.log"
+    with open(log, "w") as out:
+        proc = subprocess.Popen([sys.executable, str(ROOT / "app.py"), "--host", "127.0.0.1", "--weights", str(weights)],
+                                stdout=out, stderr=subprocess.STDOUT, cwd=ROOT, env=_app_env(port))
+    url = f"http://127.0.0.1:{port}/"
+    try:
+        deadline = time.time() + 120
+        while True:
+            try:
+                with urllib.request.urlopen(url, timeout=2) as r:
+                    if r.status == 200:
+                        break
+            except OSError:
+                pass
+            if proc.poll() is not None or time.time() > deadline:
+                pytest.fail(f"app did not start (exit {proc.poll()}):\n{log.read_text()[-2000:]}")
+            time.sleep(0.5)
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def test_gradio_client_match_endpoint(served_app, tmp_path):
+    from gradio_client import Client, handle_file
+    from gradio_client.exceptions import AppError
+
+    client = Client(served_app, verbose=False)
+    out = client.predict(handle_file(str(IMG0)), handle_file(str(IMG1)), api_name="/match")
+    matches_path, groups_path, stats, saved = out[:4]
+    width = _expected_width([IMG0, IMG1])
+    for path in (matches_path, groups_path):
+        _is_picture(cv2.imread(path), PICTURE_HEIGHT, width)
+    assert STATS_FIELDS <= set(stats) and stats["keypoints0"] == 1024 and stats["matches"] > 0
+    with np.load(saved) as z:
+        assert len(z["matches"]) == stats["matches"]
+    # every parameter can be passed by name
+    out = client.predict(handle_file(str(IMG0)), handle_file(str(IMG1)), max_keypoints=128, ransac="none",
+                         save_format="json", api_name="/match")
+    assert out[2]["keypoints0"] <= 128 and out[2]["inliers"] is None and out[3].endswith(".json")
+    with pytest.raises(AppError, match="upload the first image"):
+        client.predict(None, handle_file(str(IMG1)), api_name="/match")
+    bad = tmp_path / "broken.png"
+    bad.write_bytes(b"\x89PNG\r\n\x1a\n" + b"\x00" * 32)  # a PNG signature and nothing else
+    with pytest.raises(AppError, match="not a readable image: broken.png"):
+        client.predict(handle_file(str(bad)), handle_file(str(IMG1)), api_name="/match")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} not installed (apt-get install chromium): browser test skipped")
+def test_browser_upload_run_and_see_the_matches(served_app, tmp_path):
+    sync_api = pytest.importorskip("playwright.sync_api")
+    hosts = set()
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1440, "height": 1000})
+            page.on("request", lambda r: hosts.add(r.url.split("/")[2]) if r.url.startswith("http") else None)
+            page.goto(served_app)
+            page.wait_for_selector("#run-button", timeout=60_000)
+            page.click("#run-button")  # nothing uploaded yet: a visible error, no crash
+            page.get_by_text("Please upload the first image.").first.wait_for(timeout=30_000)
+            page.locator("#image0 input[type=file]").set_input_files(str(IMG0))
+            page.locator("#image1 input[type=file]").set_input_files(str(IMG1))
+            page.wait_for_selector("#image0 img", timeout=30_000)
+            page.wait_for_selector("#image1 img", timeout=30_000)
+            page.click("#run-button")
+            img = page.wait_for_selector("#matches img", timeout=120_000)
+            page.wait_for_selector("#groups img", timeout=30_000)
+            page.wait_for_function("document.querySelector('#headline').innerText.includes('inliers')", timeout=30_000)
+            data = page.request.get(urljoin(page.url, img.get_attribute("src"))).body()
+            page.screenshot(path=str(tmp_path / "app.png"), full_page=True)
+        finally:
+            browser.close()
+    picture = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    assert picture is not None, "the output is not a decodable image"
+    _is_picture(picture, PICTURE_HEIGHT, _expected_width([IMG0, IMG1]))
+    assert hosts == {served_app.split("/")[2]}, f"the page fetched from other hosts: {hosts}"  # works offline

@@ -1,0 +1,233 @@
+"""The matcher's contract: shapes, Sinkhorn marginals, mutual matches, equivariance, masks, gradients."""
+import copy
+
+import pytest
+import torch
+
+from sam import SAM, default_conf
+from sam.model.sinkhorn import log_optimal_transport
+
+SMALL = dict(input_dim=32, descriptor_dim=32, n_layers=2, num_heads=2, sinkhorn_iterations=50)
+
+
+def small_model(seed=0, **kw):
+    torch.manual_seed(seed)
+    return SAM(**{**SMALL, **kw}).eval()
+
+
+def test_paper_config_and_parameter_count(capsys):
+    model = SAM()
+    assert model.conf["descriptor_dim"] == 256 and model.conf["n_layers"] == 9
+    assert model.conf["num_heads"] == 4 and model.conf["num_groups"] == 2 and model.conf["match_threshold"] == 0.2
+    n = sum(p.numel() for p in model.parameters())
+    with capsys.disabled():
+        print(f"\nSAM paper config: {n / 1e6:.2f}M parameters (paper: 14.8M)")
+    assert 13.5e6 < n < 16.0e6
+
+
+def test_overrides_and_unknown_keys():
+    m = SAM(input_dim=128, n_layers=6, descriptor_dim=128, sinkhorn_iterations=100)
+    assert len(m.layers) == 6 and m.conf["input_dim"] == 128
+    with pytest.raises(ValueError):
+        SAM(not_a_key=1)
+
+
+def test_output_shapes(pair_factory):
+    data, _, _ = pair_factory(B=2, M=20, N=17)
+    out = small_model()(data)
+    assert out["matches0"].shape == (2, 20) and out["matches0"].dtype == torch.long
+    assert out["matches1"].shape == (2, 17)
+    assert out["matching_scores0"].shape == (2, 20)
+    assert out["log_assignment"].shape == (2, 21, 18)
+    assert out["group_probs0"].shape == (2, 20, 2) and out["group_probs1"].shape == (2, 17, 2)
+    assert out["groups0"].shape == (2, 20) and out["groups0"].max() <= 1
+    assert torch.allclose(out["group_probs0"].sum(-1), torch.ones(2, 20), atol=1e-5)
+
+
+def test_sinkhorn_marginals(pair_factory):
+    data, _, _ = pair_factory(B=2, M=30, N=25)
+    out = small_model(sinkhorn_iterations=200)(data)
+    P = out["log_assignment"].exp()
+    assert torch.allclose(P[:, :30, :].sum(-1), torch.ones(2, 30), atol=1e-3)   # each real row
+    assert torch.allclose(P[:, :, :25].sum(-2), torch.ones(2, 25), atol=1e-3)   # each real column
+
+
+def test_sinkhorn_masks_equal_unpadded():
+    torch.manual_seed(0)
+    scores = torch.randn(1, 6, 5)
+    padded = torch.cat([scores, torch.randn(1, 3, 5)], 1)
+    padded = torch.cat([padded, torch.randn(1, 9, 2)], 2)
+    m0 = torch.tensor([[True] * 6 + [False] * 3])
+    m1 = torch.tensor([[True] * 5 + [False] * 2])
+    ref = log_optimal_transport(scores, torch.tensor(1.0), 50)
+    out = log_optimal_transport(padded, torch.tensor(1.0), 50, m0, m1)
+    assert torch.allclose(out[0, :6, :5], ref[0, :6, :5], atol=1e-4)
+    assert torch.allclose(out[0, :6, -1], ref[0, :6, -1], atol=1e-4)
+    assert torch.allclose(out[0, -1, :5], ref[0, -1, :5], atol=1e-4)
+
+
+def test_matches_are_mutual_and_thresholded(pair_factory):
+    data, _, _ = pair_factory(B=2, M=40, N=40, outliers=0.3)
+    model = small_model(alpha_init=30.0, nn_init=True)
+    out = model(data)
+    m0, m1 = out["matches0"], out["matches1"]
+    assert (m0 >= 0).any(), "an NN-initialised model must match the noisy copies"
+    for b in range(2):
+        for i, j in enumerate(m0[b].tolist()):
+            if j >= 0:
+                assert m1[b, j] == i
+                assert out["matching_scores0"][b, i] > model.conf["match_threshold"]
+        assert ((m1[b] >= 0).sum() == (m0[b] >= 0).sum())
+
+
+def test_nn_init_recovers_true_matches(pair_factory):
+    data, gt0, _ = pair_factory(B=1, M=50, outliers=0.2, noise=0.05)
+    out = SAM(**SMALL, alpha_init=30.0, nn_init=True).eval()(data)
+    pos = gt0 >= 0
+    assert (out["matches0"][pos] == gt0[pos]).float().mean() > 0.9
+
+
+def test_permuting_image1_permutes_matches(pair_factory):
+    data, _, _ = pair_factory(B=1, M=30, N=30)
+    model = small_model(alpha_init=30.0, nn_init=True)
+    out = model(data)
+    perm = torch.randperm(30, generator=torch.Generator().manual_seed(3))
+    data2 = copy.deepcopy(data)
+    for k in ("keypoints", "descriptors", "scores"):
+        data2["image1"][k] = data["image1"][k][:, perm]
+    out2 = model(data2)
+    inv = torch.argsort(perm)
+    m0 = out["matches0"][0]
+    m0p = out2["matches0"][0]
+    expected = torch.where(m0 >= 0, inv[m0.clamp(min=0)], torch.full_like(m0, -1))
+    assert torch.equal(m0p, expected)
+    assert torch.allclose(out2["log_assignment"][0, :-1, :-1], out["log_assignment"][0, :-1, :-1][:, perm], atol=1e-4)
+
+
+def test_padding_masks_give_same_matches_as_single_pairs(pair_factory):
+    model = small_model(alpha_init=30.0, nn_init=True)
+    a, _, _ = pair_factory(M=20, N=18, seed=1)
+    b, _, _ = pair_factory(M=13, N=25, seed=2)
+    single = [model(x) for x in (a, b)]
+    M, N = 20, 25
+
+    def pad(t, n):
+        return torch.cat([t, t.new_zeros((t.shape[0], n - t.shape[1]) + t.shape[2:])], 1)
+
+    batch = {}
+    for key, n in (("image0", M), ("image1", N)):
+        batch[key] = {k: torch.cat([pad(x[key][k], n) for x in (a, b)]) for k in ("keypoints", "descriptors", "scores")}
+        batch[key]["image_size"] = torch.cat([x[key]["image_size"] for x in (a, b)])
+        batch[key]["mask"] = torch.stack([torch.arange(n) < x[key]["keypoints"].shape[1] for x in (a, b)])
+    out = model(batch)
+    for i, (x, ref) in enumerate(zip((a, b), single)):
+        m, n = x["image0"]["keypoints"].shape[1], x["image1"]["keypoints"].shape[1]
+        assert torch.equal(out["matches0"][i, :m], ref["matches0"][0])
+        assert (out["matches0"][i, m:] == -1).all() and (out["matches1"][i, n:] == -1).all()
+        assert torch.allclose(out["log_assignment"][i, :m, :n], ref["log_assignment"][0, :m, :n], atol=1e-4)
+        assert torch.allclose(out["group_probs0"][i, :m], ref["group_probs0"][0], atol=1e-5)
+
+
+@pytest.mark.parametrize("M,N", [(0, 5), (5, 0), (0, 0), (1, 1), (2, 3)])
+def test_empty_and_tiny_inputs(M, N, pair_factory):
+    model = small_model()
+    data = {f"image{i}": {"keypoints": torch.rand(1, n, 2) * 100, "descriptors": torch.randn(1, n, 32),
+                          "image_size": torch.tensor([[100.0, 100.0]])} for i, n in ((0, M), (1, N))}
+    out = model(data)
+    assert out["matches0"].shape == (1, M) and out["matches1"].shape == (1, N)
+    assert out["log_assignment"].shape == (1, M + 1, N + 1)
+    assert not torch.isnan(out["log_assignment"]).any()
+    if M == 0 or N == 0:
+        assert (out["matches0"] == -1).all() and (out["matches1"] == -1).all()
+    model.train()
+    out = model(data)
+    loss = model.loss(out, {"gt_matches0": torch.full((1, M), -1), "gt_matches1": torch.full((1, N), -1)})
+    assert torch.isfinite(loss["total"]).all()
+
+
+def test_eval_is_deterministic_training_is_noisy(pair_factory):
+    data, _, _ = pair_factory(B=1, M=30)
+    model = small_model()
+    a, b = model(data), model(data)
+    assert torch.equal(a["log_assignment"], b["log_assignment"])
+    model.train()
+    torch.manual_seed(0)
+    c = model(data)["group_tokens0"]
+    d = model(data)["group_tokens0"]
+    assert not torch.allclose(c, d), "Gumbel noise should change the hard assignment in training"
+
+
+def test_straight_through_gradients_reach_selection_and_assignment(pair_factory):
+    data, gt0, gt1 = pair_factory(B=2, M=24)
+    model = small_model().train()
+    out = model(data)
+    model.loss(out, {"gt_matches0": gt0, "gt_matches1": gt1})["match"].mean().backward()
+    for name in ("group_selection.score.weight", "grouping.assign_q.weight", "grouping.assign_k.weight",
+                 "grouping.assign_v.weight", "beta", "log_alpha", "dustbin"):
+        grad = dict(model.named_parameters())[name].grad
+        assert grad is not None and grad.abs().sum() > 0, name
+
+
+def test_no_group_score_variant_ignores_group_path(pair_factory):
+    data, _, _ = pair_factory(B=1, M=25)
+    model = small_model(group_score=False)
+    ref = model(data)["log_assignment"]
+    with torch.no_grad():
+        for p in list(model.grouping.parameters()) + list(model.group_proj.parameters()):
+            p.add_(torch.randn_like(p))
+        model.beta.fill_(100.0)
+    assert torch.allclose(model(data)["log_assignment"], ref)
+    full = small_model(group_score=True)
+    out = full(data)["log_assignment"]
+    with torch.no_grad():
+        full.beta.fill_(100.0)
+    assert not torch.allclose(full(data)["log_assignment"], out)
+
+
+@pytest.mark.parametrize("mode", ["selection", "random", "learnable"])
+@pytest.mark.parametrize("switch", [{}, {"pre_attention": False}, {"spatial_mlp": False}, {"channel_mlp": False},
+                                    {"hard_assignment": False}, {"group_score": False}])
+def test_ablation_variants_run(mode, switch, pair_factory):
+    data, gt0, gt1 = pair_factory(B=2, M=16)
+    model = small_model(group_token=mode, **switch).train()
+    out = model(data)
+    loss = model.loss(out, {"gt_matches0": gt0, "gt_matches1": gt1})["total"].mean()
+    loss.backward()
+    assert torch.isfinite(loss)
+
+
+def test_loss_terms_are_the_paper_equations():
+    """Loss_m and Loss_g against a hand computation on a 2x2 problem."""
+    from sam.model.losses import group_loss, match_loss
+
+    logp = torch.log(torch.tensor([[[0.7, 0.1, 0.2], [0.1, 0.3, 0.6], [0.2, 0.6, 0.2]]]))
+    gt0, gt1 = torch.tensor([[0, -1]]), torch.tensor([[0, -1]])
+    expected = -(torch.log(torch.tensor(0.7)) + torch.log(torch.tensor(0.6)) + torch.log(torch.tensor(0.6)))
+    assert torch.allclose(match_loss(logp, gt0, gt1), expected.reshape(1))
+    lg0 = torch.log(torch.tensor([[[0.9, 0.1], [0.3, 0.7]]]))
+    lg1 = torch.log(torch.tensor([[[0.8, 0.2], [0.4, 0.6]]]))
+    expected_g = -(torch.log(torch.tensor(0.9)) + torch.log(torch.tensor(0.8))) - torch.log(torch.tensor(0.7)) - torch.log(torch.tensor(0.6))
+    assert torch.allclose(group_loss(lg0, lg1, gt0, gt1), expected_g.reshape(1))
+    # ignored points (-2) do not count
+    assert torch.allclose(match_loss(logp, torch.tensor([[0, -2]]), torch.tensor([[0, -2]])), -torch.log(torch.tensor([0.7])))
+
+
+def test_tiny_model_learns_synthetic_matching(pair_factory):
+    """~200 steps on random keypoints where image1 is a permuted noisy copy: > 90% of true matches."""
+    torch.manual_seed(0)
+    model = SAM(input_dim=32, descriptor_dim=32, n_layers=1, num_heads=2, sinkhorn_iterations=20)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    for step in range(200):
+        data, gt0, gt1 = pair_factory(B=8, M=32, seed=1000 + step, noise=0.1)
+        model.train()
+        loss = model.loss(model(data), {"gt_matches0": gt0, "gt_matches1": gt1})["total"].mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    model.eval()
+    data, gt0, _ = pair_factory(B=8, M=32, seed=99, noise=0.1)
+    with torch.no_grad():
+        out = model(data)
+    pos = gt0 >= 0
+    recovered = (out["matches0"][pos] == gt0[pos]).float().mean().item()
+    assert recovered > 0.9, recovered
