@@ -3,12 +3,15 @@ from __future__ import annotations
 
 import typer
 
-from . import match, prepare, train
+from . import ablation, bench, match, match_pairs, prepare, train
+from . import eval as eval_cli
+from . import eval_pose
 
 app = typer.Typer(help="SAM: scene-aware feature matching.", no_args_is_help=True, pretty_exceptions_enable=False)
 app.add_typer(prepare.app, name="prepare")
 app.command("train")(train.train)
 app.command("match")(match.match)
+app.command("match-pairs")(match_pairs.match_pairs)
 
 eval_app = typer.Typer(help="Evaluate matchers: homography, hpatches, pose, efficiency.", no_args_is_help=True)
 app.add_typer(eval_app, name="eval")
@@ -25,10 +28,10 @@ def _not_built(name: str):
     return command
 
 
-for _name in ("homography", "hpatches", "pose", "efficiency"):
-    eval_app.command(_name)(_not_built(f"eval {_name}"))
-for _name in ("match-pairs", "ablation", "bench"):
-    app.command(_name)(_not_built(_name))
+eval_cli.register(eval_app)  # homography, hpatches, efficiency
+eval_app.command("pose")(eval_pose.pose)
+app.command("ablation")(ablation.ablation)
+app.command("bench")(bench.bench)
 
 
 def main():

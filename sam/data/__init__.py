@@ -1,0 +1,29 @@
+"""Training data: homography pairs (h5 of `samcli prepare homography`) and MegaDepth indices."""
+from __future__ import annotations
+
+DATA_FORMATS = ("pairs", "megadepth")
+
+
+def build_dataset(path, cfg: dict, max_pairs: int | None = None):
+    """The dataset at `path` in the format named by cfg["data"]["format"] (default "pairs").
+
+    pairs: sam.data.pairs.PairDataset (h5 pair file). megadepth: sam.data.megadepth.MegaDepthDataset over an
+    index, with the options of cfg["data"]["megadepth"] (root, long_side, num_keypoints, features, cache,
+    superpoint_weights). Both expose `.attrs` with "features" and "descriptor_dim" and return items that
+    `sam.data.pairs.collate` stacks.
+    """
+    data_cfg = cfg.get("data", {})
+    fmt = data_cfg.get("format") or "pairs"
+    if fmt == "pairs":
+        from .pairs import PairDataset
+
+        return PairDataset(path, max_pairs)
+    if fmt == "megadepth":
+        from .megadepth import MegaDepthDataset
+
+        md = dict(data_cfg.get("megadepth") or {})
+        return MegaDepthDataset(path, root=md.get("root"), long_side=md.get("long_side", 960),
+                                num_keypoints=md.get("num_keypoints", 1024), features=md.get("features", "rootsift"),
+                                cache=md.get("cache"), max_pairs=max_pairs, superpoint_weights=md.get("superpoint_weights"),
+                                seed=int(cfg.get("train", {}).get("seed", 0)))
+    raise ValueError(f"unknown data.format '{fmt}': choose one of {', '.join(DATA_FORMATS)}")

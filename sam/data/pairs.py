@@ -65,4 +65,5 @@ def collate(items: list[dict]) -> dict:
 def to_model_input(batch: dict) -> dict:
     """A collated batch -> the model's {"image0": {...}, "image1": {...}} input."""
     return {f"image{i}": {"keypoints": batch[f"keypoints{i}"], "descriptors": batch[f"descriptors{i}"],
-                          "scores": batch[f"scores{i}"], "image_size": batch["image_size"]} for i in (0, 1)}
+                          "scores": batch[f"scores{i}"], "image_size": batch.get(f"image_size{i}", batch["image_size"])}
+            for i in (0, 1)}

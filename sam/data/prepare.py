@@ -126,7 +126,7 @@ def _write_pair(group: h5py.Group, pair: dict, source: str, store_images: bool):
         group.create_dataset(key, data=pair[key].astype(np.float16))
     if store_images:
         for key in ("image0", "image1"):
-            group.create_dataset(key, data=pair[key], compression="gzip", compression_level=1)
+            group.create_dataset(key, data=pair[key], compression="gzip", compression_opts=1)
     group.attrs["source"] = source
 
 

@@ -2,11 +2,13 @@
 of the homography estimated from the matches (RANSAC), for SAM and the baselines alike."""
 from __future__ import annotations
 
+import time
+
 import cv2
 import numpy as np
 
 from ..geometry import homography_corner_error
-from .metrics import f1_score, homography_match_correctness, pose_auc, precision_recall
+from .metrics import f1_score, homography_match_correctness, homography_match_counts, pose_auc, precision_recall
 
 
 def pair_match_counts(kpts0, kpts1, matches0, gt_matches0, H_0to1, threshold=3.0) -> dict:
@@ -32,8 +34,11 @@ def estimate_homography(kpts0, kpts1, matches0, method="ransac", threshold=3.0):
 
 
 def summarize(per_pair: list[dict], auc_thresholds=(1, 3, 5, 10)) -> dict:
-    """Mean precision and recall over pairs, F1 of those means, corner-error AUCs (percent)."""
-    pr = [precision_recall(p["n_correct"], p["n_pred"], p["n_gt"]) for p in per_pair]
+    """Mean precision and recall over pairs, F1 of those means, corner-error AUCs (percent).
+    Pairs counted by `homography_match_counts` (with "n_found") take recall = n_found / n_gt."""
+    pr = [precision_recall(p["n_correct"], p["n_pred"], p["n_gt"]) if "n_found" not in p
+          else (precision_recall(p["n_correct"], p["n_pred"], p["n_gt"])[0], p["n_found"] / p["n_gt"] if p["n_gt"] else 1.0)
+          for p in per_pair]
     precision = float(np.mean([p for p, _ in pr])) if pr else 0.0
     recall = float(np.mean([r for _, r in pr])) if pr else 0.0
     out = {"pairs": len(per_pair), "precision": 100 * precision, "recall": 100 * recall,
@@ -48,8 +53,69 @@ def summarize(per_pair: list[dict], auc_thresholds=(1, 3, 5, 10)) -> dict:
 
 def evaluate_pair(kpts0, kpts1, matches0, gt_matches0, H_0to1, image_size=(640, 480), threshold=3.0,
                   ransac: str | None = "ransac", ransac_threshold=3.0) -> dict:
-    stats = pair_match_counts(kpts0, kpts1, matches0, gt_matches0, H_0to1, threshold)
+    """Table 1 statistics of one pair: `homography_match_counts` (ignored keypoints left out) and the
+    corner error of the RANSAC homography (inf when none could be estimated)."""
+    stats = homography_match_counts(kpts0, kpts1, matches0, gt_matches0, H_0to1, threshold)
     if ransac:
         H, _ = estimate_homography(kpts0, kpts1, matches0, ransac, ransac_threshold)
         stats["corner_error"] = homography_corner_error(H, H_0to1, *image_size)
     return stats
+
+
+AUC_THRESHOLDS = (1, 3, 5, 10)
+TABLE1_COLUMNS = ("auc@1px", "auc@3px", "auc@5px", "auc@10px", "precision", "recall", "f1", "matches_per_pair")
+
+
+def check_compatible(matcher, attrs: dict, source: str) -> list[str]:
+    """Errors (ValueError) for descriptors the matcher cannot take; notices for mere feature-name mismatches."""
+    notices = []
+    dim = attrs.get("descriptor_dim")
+    if matcher.input_dim is not None and dim is not None and int(dim) != int(matcher.input_dim):
+        raise ValueError(f"{source} has {int(dim)}-d descriptors but matcher '{matcher.name}' expects {matcher.input_dim}-d")
+    feats = attrs.get("features")
+    if matcher.features and feats and str(feats) != str(matcher.features):
+        notices.append(f"{source} holds {feats} features but the weights were trained on {matcher.features}")
+    return notices
+
+
+def evaluate_homography(data, matcher, batch_size: int = 8, max_pairs: int | None = None, threshold: float = 3.0,
+                        ransac: str = "ransac", ransac_threshold: float = 3.0, auc_thresholds=AUC_THRESHOLDS,
+                        progress=None) -> dict:
+    """Table 1 over an h5 pair file (or a PairDataset): precision / recall / F1 at `threshold` px and the
+    AUC of the corner error of the RANSAC homography, for any matcher of `sam.eval.baselines`.
+    `progress(n)` is called after each batch of n pairs. Returns the report (summary + per-pair rows)."""
+    from ..data.pairs import PairDataset, collate, to_model_input
+
+    dataset = data if isinstance(data, PairDataset) else PairDataset(data, max_pairs)
+    notices = check_compatible(matcher, dataset.attrs, dataset.path)
+    n = min(len(dataset), max_pairs) if max_pairs else len(dataset)
+    per_pair, t_match = [], 0.0
+    t0 = time.perf_counter()
+    for start in range(0, n, batch_size):
+        items = [dataset[i] for i in range(start, min(n, start + batch_size))]
+        batch = collate(items)
+        t = time.perf_counter()
+        pred = matcher(to_model_input(batch))
+        t_match += time.perf_counter() - t
+        m0 = pred["matches0"].numpy()
+        for b in range(len(items)):
+            w, h = (int(v) for v in batch["image_size"][b].tolist())
+            stats = evaluate_pair(batch["keypoints0"][b].numpy(), batch["keypoints1"][b].numpy(), m0[b],
+                                  batch["gt_matches0"][b].numpy(), batch["H_0to1"][b].numpy().astype(np.float64),
+                                  (w, h), threshold, ransac, ransac_threshold)
+            stats["pair"] = dataset.keys[start + b]
+            per_pair.append(stats)
+        if progress:
+            progress(len(items))
+    summary = summarize(per_pair, auc_thresholds)
+    summary["match_ms_per_pair"] = 1000 * t_match / max(1, n)
+    return {"kind": "homography", "matcher": matcher.name, "matcher_info": matcher.info, "data": str(dataset.path),
+            "data_features": str(dataset.attrs.get("features", "")), "notices": notices,
+            "settings": {"threshold_px": threshold, "ransac": ransac, "ransac_threshold_px": ransac_threshold,
+                         "auc_thresholds_px": list(auc_thresholds), "batch_size": batch_size},
+            "summary": summary, "time_s": time.perf_counter() - t0, "per_pair": per_pair}
+
+
+def table1_row(summary: dict) -> dict:
+    """The Table 1 columns of a summary (missing AUCs -> None)."""
+    return {k: summary.get(k) for k in TABLE1_COLUMNS}

@@ -56,3 +56,40 @@ def approximate_auc(errors, thresholds, step: float = 5.0) -> list[float]:
         bins = np.arange(step, t + 1e-9, step)
         out.append(float(np.mean([(errors < b).mean() for b in bins])) if len(errors) else 0.0)
     return out
+
+
+def homography_match_counts(kpts0, kpts1, matches0, gt_matches0, H_0to1, threshold=3.0) -> dict:
+    """Counts of one pair for Table 1, with ignored keypoints (gt_matches0 == -2) left out.
+
+    n_pred: predicted matches i -> matches0[i] >= 0 whose keypoint i is not ignored;
+    n_correct: those with symmetric reprojection error < threshold;
+    n_gt: GT matches (gt_matches0 >= 0); n_found: GT matches whose prediction is correct.
+    precision = n_correct / n_pred, recall = n_found / n_gt (so recall never exceeds 1)."""
+    matches0, gt = np.asarray(matches0), np.asarray(gt_matches0)
+    correct = np.zeros(len(matches0), bool)
+    correct[matches0 >= 0] = homography_match_correctness(kpts0, kpts1, matches0, H_0to1, threshold)
+    counted = (matches0 >= 0) & (gt != -2)
+    return {"n_pred": int(counted.sum()), "n_correct": int((correct & counted).sum()),
+            "n_gt": int((gt >= 0).sum()), "n_found": int((correct & (gt >= 0)).sum())}
+
+
+def reprojection_errors(kpts0, kpts1, matches0, H_0to1) -> np.ndarray:
+    """One-way error |H p0 - p1| of each predicted match (D2-Net's HPatches protocol). -> [n_pred]."""
+    matches0 = np.asarray(matches0)
+    idx0 = np.nonzero(matches0 >= 0)[0]
+    if len(idx0) == 0:
+        return np.zeros(0)
+    p0, p1 = np.asarray(kpts0)[idx0], np.asarray(kpts1)[matches0[idx0]]
+    return np.linalg.norm(warp_points(p0, H_0to1) - p1, axis=1)
+
+
+def mean_matching_accuracy(errors_per_pair, thresholds) -> list[float]:
+    """MMA: mean over pairs of the fraction of a pair's matches with error <= t (a pair without
+    matches scores 0), for each threshold t."""
+    if len(errors_per_pair) == 0:
+        return [0.0 for _ in thresholds]
+    out = []
+    for t in thresholds:
+        acc = [float((np.asarray(e) <= t).mean()) if len(e) else 0.0 for e in errors_per_pair]
+        out.append(float(np.mean(acc)))
+    return out

@@ -2,6 +2,11 @@
 
 The cross-attention similarity S = Q0 K1^T / sqrt(d) is computed once and used both ways:
 softmax(S) V1 for image 0 and softmax(S^T) V0 for image 1.
+
+Inference fast path (`MultiLevelAttentionLayer.forward(..., fast=True)`, no autograd): one exp of S
+serves both softmaxes for small problems, two flash-attention calls for large ones (cheaper than
+materialising S once it leaves the cache), and out_self / out_cross are folded into the first MLP layer.
+Same function, float rounding aside; training always takes the reference path.
 """
 from __future__ import annotations
 
@@ -46,6 +51,69 @@ def shared_cross_attention(q0, k0, v0, q1, k1, v1, mask0=None, mask1=None):
     return attn01 @ v1, attn10.transpose(-1, -2) @ v0
 
 
+# Largest B*H*M'*N' for which materialising exp(S) once beats two flash-attention calls on a CPU
+# (measured on the 2-core development machine, L2 2 MiB per core: ~1.4k x 1.4k tokens at 4 heads).
+SHARED_EXP_MAX_ELEMENTS = 7_000_000
+UNDERFLOW_SUM = 1e-20  # a softmax denominator below this after the shared shift: recompute exactly
+
+
+def _shared_exp_cross_attention(q0, v0, k1, v1, mask0=None, mask1=None):
+    """Both softmaxes from one E = exp(S - max S) per (batch, head). Padded query rows come out 0 (the
+    reference gives them attention over valid keys; padded tokens never reach a valid output).
+    Returns None when a valid row or column of E sums below UNDERFLOW_SUM (fp32 would lose it)."""
+    sim = torch.matmul(q0 * q0.shape[-1] ** -0.5, k1.transpose(-1, -2))
+    if mask0 is not None or mask1 is not None:
+        valid = _outer_mask(mask0, mask1, sim)
+        sim.masked_fill_(~valid[:, None], float("-inf"))
+    E = sim.sub_(sim.amax((-2, -1), keepdim=True)).exp_()
+    s0, s1 = E.sum(-1), E.sum(-2)  # [B, H, M'], [B, H, N']
+    ok0 = s0 if mask0 is None else s0.masked_fill(~mask0[:, None], 1.0)
+    ok1 = s1 if mask1 is None else s1.masked_fill(~mask1[:, None], 1.0)
+    if ok0.amin() < UNDERFLOW_SUM or ok1.amin() < UNDERFLOW_SUM:
+        return None
+    out0 = torch.matmul(E, v1).div_(s0.clamp_min(UNDERFLOW_SUM)[..., None])
+    out1 = torch.matmul(E.transpose(-1, -2), v0).div_(s1.clamp_min(UNDERFLOW_SUM)[..., None])
+    return out0, out1
+
+
+def _outer_mask(mask0, mask1, sim):
+    B, _, M, N = sim.shape
+    m0 = mask0 if mask0 is not None else torch.ones(B, M, dtype=torch.bool, device=sim.device)
+    m1 = mask1 if mask1 is not None else torch.ones(B, N, dtype=torch.bool, device=sim.device)
+    return m0[:, :, None] & m1[:, None, :]
+
+
+def fast_cross_attention(q0, k0, v0, q1, k1, v1, mask0=None, mask1=None):
+    """Inference-only `shared_cross_attention` (same shapes, same values up to rounding).
+
+    CPU and small: one exp(S) per chunk of pairs (chunked so each chunk stays under
+    SHARED_EXP_MAX_ELEMENTS). Otherwise (large, CUDA, or fp32 underflow): flash attention both ways:
+    softmax(S) V1 = SDPA(q0, k1, v1) and softmax(S^T) V0 = SDPA(k1, q0, v0), same scale.
+    """
+    B, H, M, D = q0.shape
+    N = k1.shape[2]
+    per_pair = H * M * N
+    if q0.device.type == "cpu" and 0 < per_pair <= SHARED_EXP_MAX_ELEMENTS:
+        chunk = max(1, SHARED_EXP_MAX_ELEMENTS // per_pair)
+        outs = []
+        for s in range(0, B, chunk):
+            sl = slice(s, s + chunk)
+            o = _shared_exp_cross_attention(q0[sl], v0[sl], k1[sl], v1[sl],
+                                            None if mask0 is None else mask0[sl], None if mask1 is None else mask1[sl])
+            if o is None:
+                break
+            outs.append(o)
+        else:
+            if len(outs) == 1:
+                return outs[0]
+            return torch.cat([o[0] for o in outs]), torch.cat([o[1] for o in outs])
+    scale = D ** -0.5
+    m1 = mask1[:, None, None, :] if mask1 is not None else None
+    m0 = mask0[:, None, None, :] if mask0 is not None else None
+    return (F.scaled_dot_product_attention(q0, k1, v1, attn_mask=m1, scale=scale),
+            F.scaled_dot_product_attention(k1, q0, v0, attn_mask=m0, scale=scale))
+
+
 def self_attention(q, k, v, mask=None):
     """Scaled dot-product self-attention with padded keys masked. [B, H, N, D] -> [B, H, N, D]."""
     attn_mask = mask[:, None, None, :] if mask is not None else None
@@ -67,8 +135,51 @@ class MultiLevelAttentionLayer(nn.Module):
     def _qkv(self, x):
         return [split_heads(t, self.heads) for t in self.qkv(x).chunk(3, dim=-1)]
 
-    def forward(self, x0, x1, mask0=None, mask1=None):
-        """x0 [B, M', C], x1 [B, N', C] (image + group tokens); masks [B, M'], [B, N'] -> updated x0, x1."""
+    def _folded_mlp_input(self, mlp):
+        """(W, b) of mlp[0] with out_self and out_cross folded in: Linear([x | sa | ca]) of the raw attention
+        outputs equals mlp[0]([x | out_self(sa) | out_cross(ca)]). Cached until a parameter changes."""
+        lin, C = mlp[0], self.out_self.weight.shape[0]
+        params = (lin.weight, lin.bias, self.out_self.weight, self.out_self.bias, self.out_cross.weight, self.out_cross.bias)
+        key = tuple((p.data_ptr(), p._version, p.dtype) for p in params)
+        cache = self.__dict__.setdefault("_fold_cache", {})
+        hit = cache.get(id(mlp))
+        if hit is not None and hit[0] == key:
+            return hit[1]
+        with torch.inference_mode(False), torch.no_grad():  # ordinary tensors, usable under no_grad too
+            W = lin.weight
+            Wx, Ws, Wc = W[:, :C], W[:, C:2 * C], W[:, 2 * C:]
+            Wf = torch.cat([Wx, Ws @ self.out_self.weight, Wc @ self.out_cross.weight], 1).contiguous()
+            bf = lin.bias + Ws @ self.out_self.bias + Wc @ self.out_cross.bias
+        cache[id(mlp)] = (key, (Wf, bf))
+        return Wf, bf
+
+    def _mlp_fast(self, mlp, x, sa, ca):
+        Wf, bf = self._folded_mlp_input(mlp)
+        h = F.linear(torch.cat([x, sa, ca], -1), Wf, bf)
+        for i in range(1, len(mlp)):
+            h = mlp[i](h)
+        return x + h
+
+    def _forward_fast(self, x0, x1, mask0=None, mask1=None):
+        M = x0.shape[1]
+        if x0.shape[0] == x1.shape[0]:  # one projection GEMM for both images
+            q, k, v = self._qkv(torch.cat([x0, x1], 1))
+            q0, k0, v0 = q[:, :, :M], k[:, :, :M], v[:, :, :M]
+            q1, k1, v1 = q[:, :, M:], k[:, :, M:], v[:, :, M:]
+        else:
+            q0, k0, v0 = self._qkv(x0)
+            q1, k1, v1 = self._qkv(x1)
+        sa0 = merge_heads(self_attention(q0, k0, v0, mask0))
+        sa1 = merge_heads(self_attention(q1, k1, v1, mask1))
+        ca0, ca1 = fast_cross_attention(q0, k0, v0, q1, k1, v1, mask0, mask1)
+        ca0, ca1 = merge_heads(ca0), merge_heads(ca1)
+        return self._mlp_fast(self.mlp0, x0, sa0, ca0), self._mlp_fast(self.mlp1, x1, sa1, ca1)
+
+    def forward(self, x0, x1, mask0=None, mask1=None, fast: bool = False):
+        """x0 [B, M', C], x1 [B, N', C] (image + group tokens); masks [B, M'], [B, N'] -> updated x0, x1.
+        fast=True: the inference path (call it only without autograd)."""
+        if fast:
+            return self._forward_fast(x0, x1, mask0, mask1)
         q0, k0, v0 = self._qkv(x0)
         q1, k1, v1 = self._qkv(x1)
         sa0 = merge_heads(self_attention(q0, k0, v0, mask0))

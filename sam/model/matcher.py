@@ -15,7 +15,7 @@ from .encoding import WavePositionEncoder, normalize_keypoints
 from .grouping import GroupTokenSelection, TokenGrouping
 from .losses import group_loss, match_loss
 from .score import multi_level_scores
-from .sinkhorn import log_optimal_transport
+from .sinkhorn import exp_optimal_transport, log_optimal_transport
 
 default_conf = {
     "input_dim": 256,            # descriptor size of the local features
@@ -27,6 +27,10 @@ default_conf = {
     "sinkhorn_iterations": 100,  # at inference
     "train_sinkhorn_iterations": None,  # None: same as inference
     "sinkhorn_tol": 0.0,         # > 0: stop early at inference once marginals converge
+    # inference only (eval mode without autograd); training always runs the reference path
+    "fast_inference": True,      # flash / shared-exp attention, folded projections (same results)
+    "sinkhorn_mode": "exp",      # exp: exp-domain iterations (same iterates) | log: the log-space reference
+    "inference_dtype": "float32",  # float32 | bfloat16 | float16: autocast for the network (meant for CUDA)
     "keypoint_norm": 0.7,
     # ablation switches (paper Tables 3-5)
     "group_token": "selection",  # selection | random | learnable
@@ -44,6 +48,10 @@ default_conf = {
     "nn_init": False,            # start at NN: orthogonal projections, zero residual branches
     "lambda_group": 1.0,         # weight of Loss_g
 }
+
+
+SINKHORN_MODES = ("exp", "log")
+INFERENCE_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
 
 def filter_matches(log_p: torch.Tensor, threshold: float, mask0=None, mask1=None):
@@ -84,6 +92,10 @@ class SAM(nn.Module):
         unknown = set(conf) - set(default_conf)
         if unknown:
             raise ValueError(f"unknown SAM config keys: {', '.join(sorted(unknown))}")
+        if conf["sinkhorn_mode"] not in SINKHORN_MODES:
+            raise ValueError(f"sinkhorn_mode must be one of {SINKHORN_MODES}, not {conf['sinkhorn_mode']!r}")
+        if conf["inference_dtype"] not in INFERENCE_DTYPES:
+            raise ValueError(f"inference_dtype must be one of {tuple(INFERENCE_DTYPES)}, not {conf['inference_dtype']!r}")
         self.conf = conf
         C, k, H = conf["descriptor_dim"], conf["num_groups"], conf["num_heads"]
         if C % H:
@@ -145,6 +157,28 @@ class SAM(nn.Module):
             log_assignment [B, M+1, N+1], group_probs0 [B, M, k] / group_probs1, groups0 [B, M] / groups1,
             log_group_probs0/1 (for the loss), group_tokens0/1 [B, k, C].
         """
+        inference = not self.training and not torch.is_grad_enabled()
+        fast = inference and self.conf["fast_inference"]
+        dtype = INFERENCE_DTYPES[self.conf["inference_dtype"]] if fast else torch.float32
+        if dtype != torch.float32:
+            dev = data["image0"]["keypoints"].device.type
+            with torch.autocast(dev, dtype=dtype):
+                scores, parts = self._network(data, fast)
+        else:
+            scores, parts = self._network(data, fast)
+        mask0, mask1 = data["image0"].get("mask"), data["image1"].get("mask")
+        iters = self.conf["sinkhorn_iterations"]
+        if self.training and self.conf["train_sinkhorn_iterations"]:
+            iters = self.conf["train_sinkhorn_iterations"]
+        tol = 0.0 if self.training else self.conf["sinkhorn_tol"]
+        transport = exp_optimal_transport if fast and self.conf["sinkhorn_mode"] == "exp" else log_optimal_transport
+        log_p = transport(scores.float(), self.dustbin, iters, mask0, mask1, tol)  # fp32 under autocast
+        m0, m1, s0, s1 = filter_matches(log_p, self.conf["match_threshold"], mask0, mask1)
+        return {"matches0": m0, "matches1": m1, "matching_scores0": s0, "matching_scores1": s1,
+                "log_assignment": log_p, **parts}
+
+    def _network(self, data: dict, fast: bool):
+        """Everything before optimal transport: scores [B, M, N] and the group outputs."""
         f0, mask0 = self._encode(data["image0"])
         f1, mask1 = self._encode(data["image1"])
         B, M, _ = f0.shape
@@ -155,7 +189,7 @@ class SAM(nn.Module):
         x0, x1 = torch.cat([f0, g0], 1), torch.cat([f1, g1], 1)
         tmask0, tmask1 = self._token_mask(mask0, B, k, f0.device), self._token_mask(mask1, B, k, f1.device)
         for layer in self.layers:
-            x0, x1 = layer(x0, x1, tmask0, tmask1)
+            x0, x1 = layer(x0, x1, tmask0, tmask1, fast=fast)
         f0, g0 = x0[:, :M], x0[:, M:]
         f1, g1 = x1[:, :N], x1[:, N:]
         g0, probs0, logp0, _ = self.grouping(f0, g0, mask0)
@@ -167,15 +201,7 @@ class SAM(nn.Module):
                                         probs0, probs1, alpha, self.beta)
         else:
             scores = multi_level_scores(self.final_proj(f0), self.final_proj(f1), alpha=alpha)
-        iters = self.conf["sinkhorn_iterations"]
-        if self.training and self.conf["train_sinkhorn_iterations"]:
-            iters = self.conf["train_sinkhorn_iterations"]
-        tol = 0.0 if self.training else self.conf["sinkhorn_tol"]
-        log_p = log_optimal_transport(scores.float(), self.dustbin, iters, mask0, mask1, tol)  # fp32 under autocast
-        m0, m1, s0, s1 = filter_matches(log_p, self.conf["match_threshold"], mask0, mask1)
-        return {
-            "matches0": m0, "matches1": m1, "matching_scores0": s0, "matching_scores1": s1,
-            "log_assignment": log_p,
+        return scores, {
             "group_probs0": probs0, "group_probs1": probs1,
             "log_group_probs0": logp0, "log_group_probs1": logp1,
             "groups0": probs0.argmax(-1) if M else torch.zeros(B, 0, dtype=torch.long, device=f0.device),

@@ -1,21 +1,20 @@
-"""Log-space Sinkhorn with one learnable dustbin score and SuperGlue's marginals (DESIGN.md 7)."""
+"""Optimal transport with one learnable dustbin score and SuperGlue's marginals (DESIGN.md 7).
+
+`log_optimal_transport` is the reference (log-space iterations, used in training). `exp_optimal_transport`
+runs the very same iterates in the exp domain (two matrix-vector products per iteration instead of two
+log-sum-exps) for inference, and falls back to the reference when fp32 cannot hold its scalings.
+"""
 from __future__ import annotations
 
 import torch
 
 NEG = -1e9  # "impossible" in log space; finite so that padded rows never produce NaN
+ABSORB = 30.0  # exp path: fold the scalings into the log potentials once |log a| or |log b| exceeds this
 
 
-def log_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: int,
-                          mask0: torch.Tensor | None = None, mask1: torch.Tensor | None = None,
-                          tol: float = 0.0) -> torch.Tensor:
-    """Partial assignment log P [B, M+1, N+1] from scores [B, M, N].
-
-    Each real point carries mass 1/(m+n); image 0's dustbin row n/(m+n) and image 1's dustbin column
-    m/(m+n), with m, n the valid counts per pair (padded points carry none). The result is scaled by
-    (m+n) so that the real rows and columns sum to 1. With tol > 0 the iterations stop early once the
-    row marginals are met to within tol (checked every 10 iterations).
-    """
+def transport_problem(scores: torch.Tensor, dustbin: torch.Tensor, mask0=None, mask1=None):
+    """Couplings [B, M+1, N+1] (scores plus dustbin row and column, NEG where padded), log marginals
+    log_mu [B, M+1], log_nu [B, N+1], the normaliser -log(m+n) [B] and the valid row / column masks."""
     B, M, N = scores.shape
     dev, dt = scores.device, scores.dtype
     mask0 = torch.ones(B, M, dtype=torch.bool, device=dev) if mask0 is None else mask0
@@ -27,15 +26,29 @@ def log_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: in
         torch.cat([scores, bin_[:, None, None].expand(B, M, 1)], -1),
         torch.cat([bin_[:, None, None].expand(B, 1, N), bin_[:, None, None]], -1),
     ], 1)
-    valid = torch.cat([mask0, mask0.new_ones(B, 1)], 1)[:, :, None] & torch.cat([mask1, mask1.new_ones(B, 1)], 1)[:, None, :]
-    couplings = couplings.masked_fill(~valid, NEG)
+    rows = torch.cat([mask0, mask0.new_ones(B, 1)], 1)
+    cols = torch.cat([mask1, mask1.new_ones(B, 1)], 1)
+    couplings = couplings.masked_fill(~(rows[:, :, None] & cols[:, None, :]), NEG)
 
     norm = torch.where(m + n > 0, -torch.log((m + n).clamp(min=1)), torch.zeros_like(m))
     log_mu = torch.cat([norm[:, None].expand(B, M), (torch.log(n.clamp(min=1e-9)) + norm)[:, None]], 1)
     log_nu = torch.cat([norm[:, None].expand(B, N), (torch.log(m.clamp(min=1e-9)) + norm)[:, None]], 1)
-    log_mu = log_mu.masked_fill(~torch.cat([mask0, mask0.new_ones(B, 1)], 1), NEG)
-    log_nu = log_nu.masked_fill(~torch.cat([mask1, mask1.new_ones(B, 1)], 1), NEG)
+    log_mu = log_mu.masked_fill(~rows, NEG)
+    log_nu = log_nu.masked_fill(~cols, NEG)
+    return couplings, log_mu, log_nu, norm, rows, cols
 
+
+def log_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: int,
+                          mask0: torch.Tensor | None = None, mask1: torch.Tensor | None = None,
+                          tol: float = 0.0) -> torch.Tensor:
+    """Partial assignment log P [B, M+1, N+1] from scores [B, M, N].
+
+    Each real point carries mass 1/(m+n); image 0's dustbin row n/(m+n) and image 1's dustbin column
+    m/(m+n), with m, n the valid counts per pair (padded points carry none). The result is scaled by
+    (m+n) so that the real rows and columns sum to 1. With tol > 0 the iterations stop early once the
+    row marginals are met to within tol (L1 over a pair, checked every 10 iterations).
+    """
+    couplings, log_mu, log_nu, norm, _, _ = transport_problem(scores, dustbin, mask0, mask1)
     u = torch.zeros_like(log_mu)
     v = torch.zeros_like(log_nu)
     for it in range(iters):
@@ -48,3 +61,57 @@ def log_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: in
                 break
     Z = couplings + u[:, :, None] + v[:, None, :] - norm[:, None, None]
     return Z
+
+
+def exp_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: int,
+                          mask0: torch.Tensor | None = None, mask1: torch.Tensor | None = None,
+                          tol: float = 0.0) -> torch.Tensor:
+    """Same result as `log_optimal_transport` (same iterates, same stopping rule), for inference.
+
+    Log potentials u, v [B, M+1], [B, N+1] are absorbed into K = exp(C + u + v) and the iterations
+    update scalings a = mu / (K b), b = nu / (K^T a) with two batched matrix-vector products; when a
+    scaling leaves [e^-30, e^30] it is folded back into u, v and K is recomputed (stabilised
+    Sinkhorn). u starts at minus each row's maximum (so K <= 1 and every row and column holds a 1:
+    the dustbin entries); the first row update overwrites u, so the start does not change the iterates.
+    Not for autograd (in-place updates). Falls back to the reference for empty images or non-finite
+    values.
+    """
+    B, M, N = scores.shape
+    if M == 0 or N == 0 or not torch.isfinite(scores).all():
+        return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
+    couplings, log_mu, log_nu, norm, rows, cols = transport_problem(scores, dustbin, mask0, mask1)
+    if not (rows[:, :-1].any(1) & cols[:, :-1].any(1)).all():  # a pair with an empty image
+        return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
+    mu, nu = log_mu.exp(), log_nu.exp()  # 0 where padded
+    u = torch.where(rows, -couplings.amax(2), torch.zeros_like(log_mu))
+    v = torch.zeros_like(log_nu)
+    K = torch.exp(couplings + u[:, :, None])  # 0 where padded
+    a = torch.ones_like(mu)
+    b = torch.ones_like(nu)
+
+    def row_update(b):
+        Kb = torch.bmm(K, b[:, :, None])[..., 0]
+        return mu / Kb.masked_fill_(~rows, 1.0)
+
+    def col_update(a):
+        Ka = torch.bmm(a[:, None, :], K)[:, 0]
+        return nu / Ka.masked_fill_(~cols, 1.0)
+
+    for it in range(iters):
+        a = row_update(b)
+        b = col_update(a)
+        if it % 10 == 9:  # every 10 iterations: stopping rule (as the reference), overflow guard, absorption
+            if tol > 0 and (a * torch.bmm(K, b[:, :, None])[..., 0] - mu).abs().sum(1).max() < tol:
+                break
+            la, lb = a.log().masked_fill_(~rows, 0.0), b.log().masked_fill_(~cols, 0.0)
+            if not (torch.isfinite(la).all() and torch.isfinite(lb).all()):
+                return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
+            if max(la.abs().max().item(), lb.abs().max().item()) > ABSORB and it < iters - 1:
+                u, v = u + la, v + lb
+                K = torch.exp(couplings + u[:, :, None] + v[:, None, :])
+                a, b = torch.ones_like(mu), torch.ones_like(nu)
+    la, lb = a.log().masked_fill_(~rows, 0.0), b.log().masked_fill_(~cols, 0.0)
+    if not (torch.isfinite(la).all() and torch.isfinite(lb).all()):
+        return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
+    u, v = u + la, v + lb
+    return couplings + u[:, :, None] + v[:, None, :] - norm[:, None, None]

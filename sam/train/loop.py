@@ -14,8 +14,10 @@ import numpy as np
 import torch
 
 from ..config import dump_config
-from ..data.pairs import PairDataset, collate, to_model_input
+from ..data import build_dataset
+from ..data.pairs import collate, to_model_input
 from ..eval.homography import pair_match_counts, summarize
+from ..eval.pose import gt_match_counts
 from ..io.atomic import write_text_atomic
 from ..io.weights import save_weights
 from ..model import SAM
@@ -58,7 +60,7 @@ def to_device(batch: dict, device) -> dict:
 
 
 @torch.no_grad()
-def validate(model: SAM, dataset: PairDataset, num_pairs: int, batch_size: int, device) -> dict:
+def validate(model: SAM, dataset, num_pairs: int, batch_size: int, device) -> dict:
     """Precision / recall / F1 at 3 px on the first `num_pairs` pairs (eval mode, no Gumbel noise)."""
     was_training = model.training
     model.eval()
@@ -67,10 +69,13 @@ def validate(model: SAM, dataset: PairDataset, num_pairs: int, batch_size: int, 
     for start in range(0, n, batch_size):
         batch = collate([dataset[i] for i in range(start, min(n, start + batch_size))])
         pred = model(to_model_input(to_device(batch, device)))
-        for b in range(len(batch["H_0to1"])):
-            per_pair.append(pair_match_counts(batch["keypoints0"][b].numpy(), batch["keypoints1"][b].numpy(),
-                                              pred["matches0"][b].cpu().numpy(), batch["gt_matches0"][b].numpy(),
-                                              batch["H_0to1"][b].numpy()))
+        for b in range(len(batch["gt_matches0"])):
+            matches0 = pred["matches0"][b].cpu().numpy()
+            if "H_0to1" in batch:
+                per_pair.append(pair_match_counts(batch["keypoints0"][b].numpy(), batch["keypoints1"][b].numpy(),
+                                                  matches0, batch["gt_matches0"][b].numpy(), batch["H_0to1"][b].numpy()))
+            else:  # depth + pose ground truth: a match is correct when it is the GT match
+                per_pair.append(gt_match_counts(matches0, batch["gt_matches0"][b].numpy()))
     model.train(was_training)
     s = summarize(per_pair)
     return {"precision": s["precision"], "recall": s["recall"], "f1": s["f1"]}
@@ -143,8 +148,8 @@ class Trainer:
         dev = tc["device"]
         self.device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if dev == "auto" else dev)
         torch.manual_seed(tc["seed"] + self.rank)
-        self.train_set = PairDataset(cfg["data"]["train"], cfg["data"]["max_train_pairs"])
-        self.val_set = PairDataset(cfg["data"]["val"]) if cfg["data"]["val"] else None
+        self.train_set = build_dataset(cfg["data"]["train"], cfg, cfg["data"]["max_train_pairs"])
+        self.val_set = build_dataset(cfg["data"]["val"], cfg) if cfg["data"]["val"] else None
         dim = int(self.train_set.attrs.get("descriptor_dim", cfg["model"]["input_dim"]))
         if dim != cfg["model"]["input_dim"]:
             raise ValueError(f"the data has {dim}-d descriptors but model.input_dim is {cfg['model']['input_dim']}")
@@ -180,7 +185,7 @@ class Trainer:
             self.out.mkdir(parents=True, exist_ok=True)
             write_text_atomic(self.out / "config.yaml", dump_config(cfg))
             # Steps logged after the checkpoint we resume from are replayed: drop them.
-            kept = [m for m in _read_metrics(self.metrics_path) if m.get("step", -1) < self.start_step] if resume else []
+            kept = [m for m in _read_metrics(self.metrics_path) if m.get("step", -1) <= self.start_step] if resume else []
             write_text_atomic(self.metrics_path, "".join(json.dumps(m) + "\n" for m in kept))
 
     # ------------------------------------------------------------------
@@ -279,7 +284,8 @@ class Trainer:
         if tc["log_samples"]:
             import hashlib
 
-            digest = hashlib.sha256(b"".join(v.detach().cpu().numpy().tobytes() for v in self.model.state_dict().values()))
+            # Parameters only: BatchNorm running statistics are per rank (DDP broadcasts rank 0's at each step).
+            digest = hashlib.sha256(b"".join(p.detach().cpu().numpy().tobytes() for p in self.model.parameters()))
             write_text_atomic(self.out / f"samples_rank{self.rank}.json",
                               json.dumps({"samples": self.samples_seen, "weights_sha256": digest.hexdigest()}))
         dist_utils.barrier()

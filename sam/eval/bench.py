@@ -1,0 +1,291 @@
+"""Matcher speed benchmark (`samcli bench`, benchmarks/bench_matcher.py).
+
+One run measures, on this machine and with the same thread count:
+- the fp32 GEMM throughput (2048^3 matmul), the yardstick for achieved FLOP/s;
+- per matcher (SAM paper config, the SuperGlue-style reference) and keypoint count: median forward
+  time of one pair (Sinkhorn and mutual matching included, torch.inference_mode), executed matmul FLOPs
+  (torch's FlopCounterMode, flash attention included) and peak memory: each size runs in a fresh
+  subprocess and reports its ru_maxrss before and after the forward passes;
+- SAM batched (8 pairs in one call) vs 8 sequential calls at 512 keypoints;
+- end to end per pair as in match-pairs: image loading, SIFT extraction, SAM matching and RANSAC with
+  `sam.matching.Matcher` on a randomly initialised model (input_dim 128) saved to a temp safetensors.
+
+Inputs are structured (image 1 = a permuted noisy copy of image 0 plus outliers), 640x480 images.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+KEYPOINTS = (512, 1024, 2048, 4096)
+MATCHERS = ("sam", "superglue")
+RESULT_TAG = "SAM_BENCH_RESULT "
+ASSETS = Path(__file__).resolve().parents[2] / "assets"
+
+
+# ----------------------------------------------------------------------------------------- inputs
+def structured_pair(num_keypoints: int, input_dim: int, batch: int = 1, seed: int = 0, inliers: float = 0.7,
+                    noise: float = 0.1, size=(640.0, 480.0)) -> dict:
+    """Model input where image 1 is a permuted noisy copy of image 0 for a fraction `inliers` of the
+    points (the rest random), so that matches exist. Descriptors unit-norm, scores uniform."""
+    g = torch.Generator().manual_seed(seed)
+    B, n = batch, num_keypoints
+    wh = torch.tensor(size)
+    k0 = torch.rand(B, n, 2, generator=g) * wh
+    d0 = torch.nn.functional.normalize(torch.randn(B, n, input_dim, generator=g), dim=-1)
+    k1 = torch.rand(B, n, 2, generator=g) * wh
+    d1 = torch.nn.functional.normalize(torch.randn(B, n, input_dim, generator=g), dim=-1)
+    n_in = int(n * inliers)
+    for b in range(B):
+        src, dst = torch.randperm(n, generator=g)[:n_in], torch.randperm(n, generator=g)[:n_in]
+        k1[b, dst] = k0[b, src] + torch.randn(n_in, 2, generator=g)
+        d1[b, dst] = torch.nn.functional.normalize(d0[b, src] + noise * torch.randn(n_in, input_dim, generator=g), dim=-1)
+    sizes = wh[None].expand(B, 2).clone()
+    return {"image0": {"keypoints": k0, "descriptors": d0, "scores": torch.rand(B, n, generator=g), "image_size": sizes},
+            "image1": {"keypoints": k1, "descriptors": d1, "scores": torch.rand(B, n, generator=g), "image_size": sizes}}
+
+
+def build_matcher(name: str, seed: int = 0):
+    """The paper-config SAM or the SuperGlue-style reference, random weights, eval mode."""
+    torch.manual_seed(seed)
+    if name == "sam":
+        from ..model import SAM
+
+        return SAM().eval()
+    if name == "superglue":
+        from .superglue_ref import SuperGlueReference
+
+        return SuperGlueReference().eval()
+    raise ValueError(f"unknown matcher '{name}': choose from {', '.join(MATCHERS)}")
+
+
+# ---------------------------------------------------------------------------------- measurements
+def _median_seconds(fn, repeats: int, warmup: int) -> tuple[float, list[float]]:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times), times
+
+
+def gemm_flops_per_second(n: int = 2048, repeats: int = 5) -> float:
+    """Measured fp32 matmul throughput (FLOP/s) with the current thread count."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    med, _ = _median_seconds(lambda: a @ b, repeats, 2)
+    return 2 * n ** 3 / med
+
+
+def count_flops(model, data: dict) -> int:
+    """Executed matmul / conv / attention FLOPs of one forward (torch's FlopCounterMode, plus the CPU
+    flash-attention kernel, which it does not know)."""
+    from torch.utils.flop_counter import FlopCounterMode, sdpa_flop_count
+
+    def cpu_flash(query_shape, key_shape, value_shape, *args, out_shape=None, **kwargs):
+        return sdpa_flop_count(query_shape, key_shape, value_shape)
+
+    mapping = {}
+    op = getattr(torch.ops.aten, "_scaled_dot_product_flash_attention_for_cpu", None)
+    if op is not None:
+        mapping[op] = cpu_flash
+    counter = FlopCounterMode(display=False, custom_mapping=mapping)
+    with torch.inference_mode(), counter:
+        model(data)
+    return int(counter.get_total_flops())
+
+
+def _maxrss_bytes() -> int:
+    r = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return int(r) * (1 if sys.platform == "darwin" else 1024)
+
+
+def measure_matcher(name: str, num_keypoints: int, repeats: int, warmup: int, flops: bool = True) -> dict:
+    """One matcher at one size, in this process (call it in a fresh one for a clean peak memory)."""
+    model = build_matcher(name)
+    data = structured_pair(num_keypoints, model.conf["input_dim"])
+    rss_before = _maxrss_bytes()
+    with torch.inference_mode():
+        med, times = _median_seconds(lambda: model(data), repeats, warmup)
+        out = model(data)
+    rss_after = _maxrss_bytes()
+    row = {"matcher": name, "keypoints": num_keypoints, "median_ms": 1000 * med, "min_ms": 1000 * min(times),
+           "repeats": repeats, "matches": int((out["matches0"] >= 0).sum()),
+           "peak_rss_mb": rss_after / 2 ** 20, "forward_peak_mb": (rss_after - rss_before) / 2 ** 20}
+    if flops:
+        row["gflop"] = count_flops(model, data) / 1e9
+        row["gflops_per_s"] = row["gflop"] / med
+    return row
+
+
+def measure_batching(num_keypoints: int = 512, batch: int = 8, repeats: int = 3, warmup: int = 1) -> dict:
+    """SAM: one call on `batch` pairs vs `batch` sequential single-pair calls (same pairs, same results)."""
+    model = build_matcher("sam")
+    data = structured_pair(num_keypoints, model.conf["input_dim"], batch=batch)
+    singles = [{k: {kk: vv[i:i + 1] for kk, vv in im.items()} for k, im in data.items()} for i in range(batch)]
+    with torch.inference_mode():
+        t_batch, _ = _median_seconds(lambda: model(data), repeats, warmup)
+        t_seq, _ = _median_seconds(lambda: [model(s) for s in singles], repeats, warmup)
+        same = all(torch.equal(model(data)["matches0"][i], model(s)["matches0"][0]) for i, s in enumerate(singles))
+    return {"keypoints": num_keypoints, "batch": batch, "batched_ms": 1000 * t_batch, "sequential_ms": 1000 * t_seq,
+            "batched_pairs_per_s": batch / t_batch, "sequential_pairs_per_s": batch / t_seq,
+            "throughput_ratio": t_seq / t_batch, "same_matches": bool(same)}
+
+
+def measure_end_to_end(max_keypoints: int = 2048, repeats: int = 3, warmup: int = 1, image0=None, image1=None) -> dict:
+    """Per pair as in match-pairs: load + RootSIFT + SAM (random init, input_dim 128, from a temp
+    safetensors through sam.matching.Matcher) + RANSAC. Median seconds of each stage."""
+    from ..io.weights import save_weights
+    from ..matching import Matcher
+    from ..model import SAM
+
+    image0 = Path(image0) if image0 else ASSETS / "graf1.png"
+    image1 = Path(image1) if image1 else ASSETS / "graf3.png"
+    for p in (image0, image1):
+        if not p.is_file():
+            raise FileNotFoundError(f"benchmark image not found: {p}")
+    torch.manual_seed(0)
+    # nn_init with a sharp score scale: random weights that still match RootSIFT, so RANSAC runs too.
+    model = SAM(input_dim=128, nn_init=True, alpha_init=400.0)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "random_sam.safetensors"
+        save_weights(model, path, {"features": "rootsift"})
+        matcher = Matcher(path, max_keypoints=max_keypoints)
+        for _ in range(warmup):
+            matcher.match(image0, image1)
+        results, totals = [], []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            results.append(matcher.match(image0, image1))
+            totals.append(time.perf_counter() - t)
+    stages = {k: 1000 * statistics.median(r.timings[k] for r in results) for k in results[0].timings}
+    last = results[-1]
+    return {"images": [image0.name, image1.name], "max_keypoints": max_keypoints, "repeats": repeats,
+            "total_ms": 1000 * statistics.median(totals), "stages_ms": stages,
+            "keypoints": [int(len(last.keypoints0)), int(len(last.keypoints1))], "matches": int(len(last.pairs)),
+            "inliers": int(last.inliers.sum()) if last.inliers is not None else None}
+
+
+# ------------------------------------------------------------------------------- orchestration
+def _run_worker(task: dict, threads: int | None, timeout: float | None = None) -> dict:
+    """Run one measurement in a fresh interpreter (clean peak RSS), return its result dict."""
+    env = dict(os.environ)
+    if threads:
+        env["OMP_NUM_THREADS"] = env["MKL_NUM_THREADS"] = str(threads)
+    cmd = [sys.executable, "-m", "sam.eval.bench", json.dumps({**task, "threads": threads})]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout,
+                          cwd=str(Path(__file__).resolve().parents[2]))
+    for line in proc.stdout.splitlines():
+        if line.startswith(RESULT_TAG):
+            return json.loads(line[len(RESULT_TAG):])
+    tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+    raise RuntimeError(f"benchmark worker {task['kind']} failed: {tail}")
+
+
+def _worker(task: dict) -> dict:
+    if task.get("threads"):
+        torch.set_num_threads(int(task["threads"]))
+    kind = task["kind"]
+    if kind == "matcher":
+        return measure_matcher(task["matcher"], task["keypoints"], task["repeats"], task["warmup"], task.get("flops", True))
+    if kind == "batching":
+        return measure_batching(task["keypoints"], task["batch"], task["repeats"], task["warmup"])
+    if kind == "e2e":
+        return measure_end_to_end(task["max_keypoints"], task["repeats"], task["warmup"])
+    raise ValueError(f"unknown benchmark task {kind!r}")
+
+
+def machine_info() -> dict:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "threads": torch.get_num_threads(), "torch": torch.__version__,
+            "python": platform.python_version(), "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
+
+
+def run_bench(keypoints=KEYPOINTS, matchers=MATCHERS, repeats: int = 5, warmup: int = 1, threads: int | None = None,
+              batch: int = 8, batch_keypoints: int = 512, e2e_keypoints: int | None = 2048, flops: bool = True,
+              progress=None) -> dict:
+    """The whole benchmark; `progress(text)` is called before each step. Returns a JSON-able report."""
+    if repeats < 1 or warmup < 0:
+        raise ValueError("repeats must be >= 1 and warmup >= 0")
+    for n in keypoints:
+        if int(n) < 1:
+            raise ValueError(f"keypoint counts must be positive, not {n}")
+    for m in matchers:
+        if m not in MATCHERS:
+            raise ValueError(f"unknown matcher '{m}': choose from {', '.join(MATCHERS)}")
+    if threads:
+        torch.set_num_threads(int(threads))
+    say = progress or (lambda text: None)
+    say("fp32 GEMM throughput")
+    gemm = gemm_flops_per_second()
+    rows = []
+    for m in matchers:
+        for n in keypoints:
+            say(f"{m} at {n} keypoints")
+            row = _run_worker({"kind": "matcher", "matcher": m, "keypoints": int(n), "repeats": repeats,
+                               "warmup": warmup, "flops": flops}, threads)
+            if flops:
+                row["gemm_fraction"] = row["gflops_per_s"] * 1e9 / gemm
+            rows.append(row)
+    report = {"kind": "bench", "machine": machine_info(), "gemm_gflops_per_s": gemm / 1e9, "rows": rows}
+    if batch and batch > 1:
+        say(f"batched vs sequential: {batch} pairs at {batch_keypoints} keypoints")
+        report["batching"] = _run_worker({"kind": "batching", "keypoints": batch_keypoints, "batch": batch,
+                                          "repeats": repeats, "warmup": warmup}, threads)
+    if e2e_keypoints:
+        say(f"end to end: SIFT + SAM at {e2e_keypoints} keypoints")
+        report["end_to_end"] = _run_worker({"kind": "e2e", "max_keypoints": e2e_keypoints, "repeats": repeats,
+                                            "warmup": warmup}, threads)
+    report["machine"]["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    return report
+
+
+def format_report(report: dict) -> str:
+    """Markdown tables of a `run_bench` report."""
+    mach = report["machine"]
+    lines = [f"Machine: {mach['cpu']}, {mach['cores']} cores, {mach['threads']} torch threads, torch {mach['torch']}; "
+             f"load average at start {', '.join(f'{x:.1f}' for x in mach.get('load_average') or [])}.",
+             f"Measured fp32 GEMM (2048^3): {report['gemm_gflops_per_s']:.0f} GFLOP/s.", "",
+             "| matcher | keypoints | median ms | matches | GFLOP | GFLOP/s | of GEMM | peak RSS MB | forward peak MB |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    names = {"sam": "SAM (paper config)", "superglue": "SuperGlue-style ref."}
+    for r in report["rows"]:
+        fl = (f"{r['gflop']:.1f} | {r['gflops_per_s']:.0f} | {100 * r['gemm_fraction']:.0f}%" if "gflop" in r
+              else "- | - | -")
+        lines.append(f"| {names.get(r['matcher'], r['matcher'])} | {r['keypoints']} | {r['median_ms']:.0f} | {r['matches']} | "
+                     f"{fl} | {r['peak_rss_mb']:.0f} | {r['forward_peak_mb']:.0f} |")
+    b = report.get("batching")
+    if b:
+        lines += ["", f"Batched SAM, {b['batch']} pairs at {b['keypoints']} keypoints: {b['batched_ms']:.0f} ms in one call "
+                  f"({b['batched_pairs_per_s']:.2f} pairs/s) vs {b['sequential_ms']:.0f} ms for {b['batch']} sequential calls "
+                  f"({b['sequential_pairs_per_s']:.2f} pairs/s): throughput x{b['throughput_ratio']:.2f}"
+                  f"{'' if b['same_matches'] else ' (MATCHES DIFFER)'}."]
+    e = report.get("end_to_end")
+    if e:
+        stages = ", ".join(f"{k} {v:.0f}" for k, v in e["stages_ms"].items())
+        lines += ["", f"End to end per pair ({e['images'][0]} / {e['images'][1]}, RootSIFT up to {e['max_keypoints']} "
+                  f"keypoints, got {e['keypoints'][0]}/{e['keypoints'][1]}, {e['matches']} matches, {e['inliers']} inliers): "
+                  f"{e['total_ms']:.0f} ms (ms: {stages})."]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":  # worker: python -m sam.eval.bench '{"kind": ...}'
+    print(RESULT_TAG + json.dumps(_worker(json.loads(sys.argv[1]))), flush=True)

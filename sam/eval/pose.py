@@ -1,0 +1,343 @@
+"""Relative pose evaluation (DESIGN.md "Pose evaluation", the SuperGlue protocol) for SAM and the baselines.
+
+Per pair: matches -> essential matrix by RANSAC on K-normalised points (threshold = 1 px / mean focal,
+confidence 0.99999) -> cv2.recoverPose -> error = max(angle(R), angle(t)) (t up to sign). Over pairs: exact
+AUC (`pose_auc`) and approximate AUC (`approximate_auc`) at 5/10/20 degrees, precision (matches with
+squared symmetric epipolar distance < 5e-4 in normalised coordinates) and matching score (correct matches /
+keypoints of image 0).
+
+Pairs come from a SuperGlue pairs file (`name0 name1 rot0 rot1 K0(9) K1(9) T_0to1(16)`, as YFCC / ScanNet)
+or from a MegaDepth index (`sam.data.megadepth`).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+
+from .metrics import approximate_auc, pose_auc
+
+THRESHOLDS = (5, 10, 20)
+EPIPOLAR_THRESHOLD = 5e-4
+RANSAC_METHODS = {"ransac": cv2.RANSAC, "lmeds": cv2.LMEDS, "magsac": cv2.USAC_MAGSAC}
+
+
+# ---------------------------------------------------------------- pairs files
+@dataclass
+class PosePair:
+    name0: str
+    name1: str
+    rot0: int
+    rot1: int
+    K0: np.ndarray      # [3, 3] of the original images
+    K1: np.ndarray
+    T_0to1: np.ndarray  # [4, 4]
+
+
+def parse_pose_pairs(text: str, source: str = "pairs file") -> list[PosePair]:
+    """SuperGlue pairs with ground truth: 38 columns per line; '#' comments and blank lines are skipped."""
+    pairs = []
+    for lineno, line in enumerate(text.splitlines(), 1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        cols = line.split()
+        if len(cols) != 38:
+            raise ValueError(f"{source} line {lineno}: expected 38 columns (name0 name1 rot0 rot1 K0(9) K1(9) "
+                             f"T_0to1(16)), got {len(cols)}")
+        try:
+            rot0, rot1 = int(cols[2]), int(cols[3])
+            vals = np.array(cols[4:], np.float64)
+        except ValueError:
+            raise ValueError(f"{source} line {lineno}: rotations must be integers and K / T numbers") from None
+        if not np.isfinite(vals).all():
+            raise ValueError(f"{source} line {lineno}: K / T hold non-finite numbers")
+        if rot0 % 4 != rot0 or rot1 % 4 != rot1:
+            raise ValueError(f"{source} line {lineno}: rotations are quarter turns in 0..3, got {rot0} {rot1}")
+        pairs.append(PosePair(cols[0], cols[1], rot0, rot1, vals[:9].reshape(3, 3), vals[9:18].reshape(3, 3),
+                              vals[18:].reshape(4, 4)))
+    if not pairs:
+        raise ValueError(f"{source} holds no pairs")
+    return pairs
+
+
+def read_pose_pairs(path) -> list[PosePair]:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"pairs file not found: {path}")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ValueError(f"{path} is not a text pairs file") from None
+    return parse_pose_pairs(text, str(path))
+
+
+# ---------------------------------------------------------------- geometry
+def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    return np.diag([sx, sy, 1.0]) @ np.asarray(K, np.float64)
+
+
+def rotate_intrinsics(K: np.ndarray, size: tuple[int, int], rot: int) -> np.ndarray:
+    """Intrinsics after np.rot90(image, rot) (counter-clockwise quarter turns); size = (W, H) before rotating."""
+    w, h = size
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    rot %= 4
+    if rot == 0:
+        return np.array(K, np.float64)
+    if rot == 1:
+        return np.array([[fy, 0, cy], [0, fx, w - 1 - cx], [0, 0, 1.0]])
+    if rot == 2:
+        return np.array([[fx, 0, w - 1 - cx], [0, fy, h - 1 - cy], [0, 0, 1.0]])
+    return np.array([[fy, 0, h - 1 - cy], [0, fx, cx], [0, 0, 1.0]])
+
+
+def rotate_pose_inplane(T_cam_from_x: np.ndarray, rot: int) -> np.ndarray:
+    """The camera frame turned with the image: rot counter-clockwise quarter turns (np.rot90)."""
+    a = np.deg2rad((0, 270, 180, 90)[rot % 4])
+    Rz = np.eye(4)
+    Rz[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    return np.round(Rz, 12) @ T_cam_from_x
+
+
+def normalise(kpts: np.ndarray, K: np.ndarray) -> np.ndarray:
+    return (np.asarray(kpts, np.float64) - K[[0, 1], [2, 2]][None]) / K[[0, 1], [0, 1]][None]
+
+
+def estimate_relative_pose(kpts0, kpts1, K0, K1, threshold_px: float = 1.0, confidence: float = 0.99999,
+                           method: str = "ransac"):
+    """(R [3, 3], t [3], inliers [n] bool) from matched pixels, or None with fewer than 5 matches / no model.
+    The threshold in pixels becomes threshold / mean(fx0, fy0, fx1, fy1) on normalised points."""
+    if method not in RANSAC_METHODS:
+        raise ValueError(f"unknown RANSAC method '{method}': {', '.join(RANSAC_METHODS)}")
+    if len(kpts0) < 5:
+        return None
+    f_mean = np.mean([K0[0, 0], K0[1, 1], K1[0, 0], K1[1, 1]])
+    p0, p1 = normalise(kpts0, K0), normalise(kpts1, K1)
+    E, mask = cv2.findEssentialMat(p0, p1, np.eye(3), method=RANSAC_METHODS[method], prob=confidence,
+                                   threshold=threshold_px / f_mean)
+    if E is None or mask is None:
+        return None
+    best, ret = 0, None
+    for E_k in np.split(E, len(E) // 3):  # findEssentialMat may return several solutions stacked
+        n, R, t, _ = cv2.recoverPose(E_k, p0, p1, np.eye(3), 1e9, mask=mask.copy())
+        if n > best:
+            best, ret = n, (R, t[:, 0], mask.ravel() > 0)
+    return ret
+
+
+def angle_error_mat(R1, R2) -> float:
+    cos = (np.trace(np.asarray(R1).T @ np.asarray(R2)) - 1) / 2
+    return float(np.rad2deg(np.abs(np.arccos(np.clip(cos, -1.0, 1.0)))))
+
+
+def angle_error_vec(v1, v2) -> float:
+    n = np.linalg.norm(v1) * np.linalg.norm(v2)
+    if n == 0:
+        return 0.0 if np.linalg.norm(v1) == np.linalg.norm(v2) else 90.0
+    return float(np.rad2deg(np.arccos(np.clip(np.dot(v1, v2) / n, -1.0, 1.0))))
+
+
+def pose_error(T_0to1, R, t) -> tuple[float, float]:
+    """(rotation error, translation direction error) in degrees; t's sign is not observable from E."""
+    T_0to1 = np.asarray(T_0to1, np.float64)
+    err_t = angle_error_vec(t, T_0to1[:3, 3])
+    err_t = min(err_t, 180 - err_t)
+    if np.linalg.norm(T_0to1[:3, 3]) < 1e-12:  # pure rotation: the direction is undefined
+        err_t = 0.0
+    return angle_error_mat(R, T_0to1[:3, :3]), err_t
+
+
+def epipolar_errors(kpts0, kpts1, T_0to1, K0, K1) -> np.ndarray:
+    """Squared symmetric epipolar distance of each match in normalised coordinates (SuperGlue). -> [n]."""
+    if len(kpts0) == 0:
+        return np.zeros(0)
+    p0 = np.concatenate([normalise(kpts0, K0), np.ones((len(kpts0), 1))], 1)
+    p1 = np.concatenate([normalise(kpts1, K1), np.ones((len(kpts1), 1))], 1)
+    t0, t1, t2 = T_0to1[:3, 3]
+    E = np.array([[0, -t2, t1], [t2, 0, -t0], [-t1, t0, 0]]) @ T_0to1[:3, :3]
+    Ep0 = p0 @ E.T
+    p1Ep0 = np.sum(p1 * Ep0, -1)
+    Etp1 = p1 @ E
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d = p1Ep0 ** 2 * (1.0 / (Ep0[:, 0] ** 2 + Ep0[:, 1] ** 2) + 1.0 / (Etp1[:, 0] ** 2 + Etp1[:, 1] ** 2))
+    return np.nan_to_num(d, nan=np.inf)
+
+
+# ---------------------------------------------------------------- one pair, many pairs
+def evaluate_pose_pair(kpts0, kpts1, matches0, K0, K1, T_0to1, threshold_px: float = 1.0,
+                       confidence: float = 0.99999, method: str = "ransac") -> dict:
+    """Metrics of one pair from its keypoints [M, 2], [N, 2] and matches0 [M] (-1 unmatched)."""
+    matches0 = np.asarray(matches0)
+    idx0 = np.nonzero(matches0 >= 0)[0]
+    m0 = np.asarray(kpts0, np.float64)[idx0]
+    m1 = np.asarray(kpts1, np.float64)[matches0[idx0]]
+    correct = epipolar_errors(m0, m1, np.asarray(T_0to1, np.float64), K0, K1) < EPIPOLAR_THRESHOLD
+    ret = estimate_relative_pose(m0, m1, K0, K1, threshold_px, confidence, method)
+    if ret is None:
+        err_R = err_t = float("inf")
+        n_inliers = 0
+    else:
+        R, t, inliers = ret
+        err_R, err_t = pose_error(T_0to1, R, t)
+        n_inliers = int(inliers.sum())
+    n_kpts0 = len(kpts0)
+    return {"keypoints0": int(n_kpts0), "keypoints1": int(len(kpts1)), "matches": int(len(idx0)),
+            "correct": int(correct.sum()), "precision": float(correct.mean()) if len(correct) else 0.0,
+            "matching_score": float(correct.sum() / n_kpts0) if n_kpts0 else 0.0,
+            "inliers": n_inliers, "err_R": err_R, "err_t": err_t, "error": max(err_R, err_t)}
+
+
+def summarize_pose(per_pair: list[dict], thresholds=THRESHOLDS) -> dict:
+    """Exact and approximate AUC (percent) at each threshold, mean precision and matching score (percent)."""
+    errors = [p["error"] for p in per_pair]
+    exact = pose_auc(errors, thresholds)
+    approx = approximate_auc(errors, thresholds)
+    mean = lambda k: float(100 * np.mean([p[k] for p in per_pair])) if per_pair else 0.0  # noqa: E731
+    return {"pairs": len(per_pair),
+            "auc": {f"{t}": 100 * a for t, a in zip(thresholds, exact)},
+            "approx_auc": {f"{t}": 100 * a for t, a in zip(thresholds, approx)},
+            "precision": mean("precision"), "matching_score": mean("matching_score"),
+            "matches_per_pair": float(np.mean([p["matches"] for p in per_pair])) if per_pair else 0.0,
+            "failed_estimates": int(sum(not np.isfinite(p["error"]) for p in per_pair))}
+
+
+# ---------------------------------------------------------------- sources of pairs
+@dataclass
+class PoseSample:
+    """One pair ready for matching: grayscale images as used, their intrinsics, the relative pose."""
+
+    name0: str
+    name1: str
+    image0: np.ndarray
+    image1: np.ndarray
+    K0: np.ndarray
+    K1: np.ndarray
+    T_0to1: np.ndarray
+
+
+def _load_resized(path: Path, resize: int | None):
+    from ..io.images import read_image, resize_long_side
+
+    img = read_image(path, grayscale=True)
+    small, _ = resize_long_side(img, resize)
+    return img.shape[1], img.shape[0], small
+
+
+def pairs_file_samples(pairs: list[PosePair], image_dir, resize: int | None, skipped: list) -> Iterator[PoseSample]:
+    """Samples of a SuperGlue pairs file; K is scaled to the resized image as SuperGlue does, EXIF
+    rotations turn the image, K and T. Unreadable images go to `skipped` as (name0, name1, reason)."""
+    from ..io.images import ImageError
+
+    image_dir = Path(image_dir)
+    for p in pairs:
+        try:
+            views = []
+            for name, K, rot in ((p.name0, p.K0, p.rot0), (p.name1, p.K1, p.rot1)):
+                w, h, img = _load_resized(image_dir / name, resize)
+                K = scale_intrinsics(K, img.shape[1] / w, img.shape[0] / h)
+                if rot:
+                    K = rotate_intrinsics(K, (img.shape[1], img.shape[0]), rot)
+                    img = np.ascontiguousarray(np.rot90(img, rot))
+                views.append((img, K))
+        except ImageError as e:
+            skipped.append((p.name0, p.name1, str(e)))
+            continue
+        T = np.asarray(p.T_0to1, np.float64)
+        if p.rot0 or p.rot1:
+            T = rotate_pose_inplane(T, p.rot1) @ np.linalg.inv(rotate_pose_inplane(np.eye(4), p.rot0))
+        yield PoseSample(p.name0, p.name1, views[0][0], views[1][0], views[0][1], views[1][1], T)
+
+
+def megadepth_samples(index, root=None, resize: int | None = 960, max_pairs: int | None = None,
+                      skipped: list | None = None) -> Iterator[PoseSample]:
+    """Samples of a MegaDepth index (poses and COLMAP intrinsics, converted to the pixels of the resized images)."""
+    from ..data.depth import relative_pose
+    from ..data.megadepth import load_view, read_index
+    from ..io.images import ImageError
+
+    data = read_index(index)
+    root = Path(root or data["root"])
+    if not root.is_dir():
+        raise FileNotFoundError(f"MegaDepth root not found: {root}")
+    pairs = data["pairs"][:max_pairs] if max_pairs else data["pairs"]
+    for a, b in pairs:
+        n0, n1 = str(data["image_paths"][a]), str(data["image_paths"][b])
+        try:
+            img0, K0, _ = load_view(root, n0, data["intrinsics"][a], resize)
+            img1, K1, _ = load_view(root, n1, data["intrinsics"][b], resize)
+        except ImageError as e:
+            if skipped is not None:
+                skipped.append((n0, n1, str(e)))
+            continue
+        yield PoseSample(n0, n1, img0, img1, K0, K1, relative_pose(data["poses"][a], data["poses"][b]))
+
+
+# ---------------------------------------------------------------- the evaluation
+def _model_input(f0, f1) -> dict:
+    import torch
+
+    def pack(f):
+        return {"keypoints": torch.from_numpy(np.asarray(f.keypoints, np.float32))[None],
+                "descriptors": torch.from_numpy(np.asarray(f.descriptors, np.float32))[None],
+                "scores": torch.from_numpy(np.asarray(f.scores, np.float32))[None],
+                "image_size": torch.tensor([f.image_size], dtype=torch.float32)}
+
+    return {"image0": pack(f0), "image1": pack(f1)}
+
+
+def evaluate_pose(samples, matcher, extractor, threshold_px: float = 1.0, confidence: float = 0.99999,
+                  method: str = "ransac", progress=None) -> tuple[list[dict], dict]:
+    """Run `matcher` (sam.eval.baselines.EvalMatcher) on features of `extractor` over the samples.
+    -> (per-pair records, seconds per stage)."""
+    import zlib
+    from collections import OrderedDict
+
+    per_pair, timings = [], {"features": 0.0, "matching": 0.0, "ransac": 0.0}
+    memo: OrderedDict = OrderedDict()  # an image is in many pairs: extract its features once
+
+    def features(name, image):
+        key = (name, image.shape, zlib.crc32(image.tobytes()))
+        if key not in memo:
+            memo[key] = extractor.extract(image)
+            if len(memo) > 64:
+                memo.popitem(last=False)
+        return memo[key]
+
+    for s in samples:
+        t = time.perf_counter()
+        f0, f1 = features(s.name0, s.image0), features(s.name1, s.image1)
+        timings["features"] += time.perf_counter() - t
+        t = time.perf_counter()
+        matches0 = matcher(_model_input(f0, f1))["matches0"][0].cpu().numpy()
+        timings["matching"] += time.perf_counter() - t
+        t = time.perf_counter()
+        rec = evaluate_pose_pair(f0.keypoints, f1.keypoints, matches0, s.K0, s.K1, s.T_0to1, threshold_px,
+                                 confidence, method)
+        timings["ransac"] += time.perf_counter() - t
+        rec.update(name0=s.name0, name1=s.name1, image_size0=list(f0.image_size), image_size1=list(f1.image_size))
+        per_pair.append(rec)
+        if progress:
+            progress(rec)
+    return per_pair, timings
+
+
+def pose_report(per_pair: list[dict], skipped: list, timings: dict, settings: dict) -> dict:
+    """The JSON report: settings (matcher, features, image size, RANSAC method / threshold / confidence),
+    the summary, skipped pairs, and one record per pair."""
+    sizes = sorted({tuple(p[k]) for p in per_pair for k in ("image_size0", "image_size1") if k in p})
+    return {"task": "pose", **settings, "image_sizes": [list(s) for s in sizes], "summary": summarize_pose(per_pair),
+            "skipped": [list(s) for s in skipped],
+            "timings_s": {k: round(v, 3) for k, v in timings.items()}, "per_pair": per_pair}
+
+
+def gt_match_counts(matches0, gt_matches0) -> dict:
+    """Counts of one pair against depth ground truth (for validation without a homography), in the format of
+    sam.eval.homography.summarize: n_pred = predicted matches of keypoints that are not ignored (gt != -2),
+    n_correct = those equal to the GT match, n_gt = GT matches."""
+    m, gt = np.asarray(matches0), np.asarray(gt_matches0)
+    counted = (m >= 0) & (gt != -2)
+    return {"n_pred": int(counted.sum()), "n_correct": int((counted & (m == gt)).sum()), "n_gt": int((gt >= 0).sum())}

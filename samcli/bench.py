@@ -1,0 +1,53 @@
+"""`samcli bench`: SAM vs a SuperGlue-style reference: time, FLOP/s, peak memory, batching, end to end."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from .common import console, err_console, user_errors
+
+
+def _int_list(text: str, what: str) -> list[int]:
+    try:
+        values = [int(x) for x in text.replace(" ", "").split(",") if x]
+    except ValueError:
+        raise ValueError(f"{what} must be comma-separated integers, not '{text}'") from None
+    if not values or min(values) < 1:
+        raise ValueError(f"{what} must be positive integers, not '{text}'")
+    return values
+
+
+@user_errors
+def bench(
+    keypoints: str = typer.Option("512,1024,2048,4096", "--keypoints", "-k", help="Keypoint counts per image, comma-separated."),
+    matchers: str = typer.Option("sam,superglue", "--matchers", help="sam and/or superglue (the in-project reference)."),
+    repeats: int = typer.Option(5, "--repeats", "-r", min=1, help="Timed forward passes per size (median reported)."),
+    warmup: int = typer.Option(1, "--warmup", min=0, help="Untimed passes first."),
+    threads: Optional[int] = typer.Option(None, "--threads", min=1, help="torch threads (default: torch's, all cores)."),
+    batch: int = typer.Option(8, "--batch", min=0, help="Pairs for batched vs sequential (0 or 1: skip)."),
+    batch_keypoints: int = typer.Option(512, "--batch-keypoints", min=1),
+    e2e_keypoints: int = typer.Option(2048, "--e2e-keypoints", min=0, help="SIFT keypoints for end to end (0: skip)."),
+    flops: bool = typer.Option(True, "--flops/--no-flops", help="Count FLOPs (one extra forward per size)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Write the full report as JSON."),
+    markdown: Optional[Path] = typer.Option(None, "--markdown", help="Write the tables as Markdown."),
+):
+    """Median ms, FLOP/s vs this machine's GEMM, peak memory per keypoint count; batched vs sequential;
+    SIFT + SAM end to end. Random weights; each size runs in a fresh subprocess."""
+    import json
+
+    from sam.eval.bench import format_report, run_bench
+    from sam.io.atomic import write_text_atomic
+
+    sizes = _int_list(keypoints, "--keypoints")
+    names = [m for m in matchers.replace(" ", "").split(",") if m]
+    report = run_bench(sizes, names, repeats=repeats, warmup=warmup, threads=threads, batch=batch,
+                       batch_keypoints=batch_keypoints, e2e_keypoints=e2e_keypoints or None, flops=flops,
+                       progress=lambda text: err_console.print(f"[dim]bench:[/] {text}", highlight=False))
+    text = format_report(report)
+    console.print(text, highlight=False, soft_wrap=True)
+    if out:
+        write_text_atomic(out, json.dumps(report, indent=2))
+    if markdown:
+        write_text_atomic(markdown, text + "\n")

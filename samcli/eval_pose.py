@@ -1,0 +1,88 @@
+"""`samcli eval pose`: relative pose AUC on SuperGlue pairs files (YFCC, ScanNet) or a MegaDepth index."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from .common import console, err_console, progress_bar, user_errors
+
+
+@user_errors
+def pose(
+    pairs: Optional[Path] = typer.Option(None, "--pairs", help="SuperGlue pairs file with GT: name0 name1 rot0 rot1 K0 K1 T_0to1."),
+    image_dir: Optional[Path] = typer.Option(None, "--image-dir", help="Folder the names of --pairs are relative to."),
+    megadepth_index: Optional[Path] = typer.Option(None, "--megadepth-index", help="Index of `samcli prepare megadepth`."),
+    root: Optional[Path] = typer.Option(None, "--root", help="MegaDepth root (default: the one stored in the index)."),
+    out: Path = typer.Option(..., "--out", help="Report (.json)."),
+    matcher: str = typer.Option("sam", "--matcher", help="sam | nn | nn-mutual | nn-ratio (| sam-nogroup)."),
+    weights: Optional[Path] = typer.Option(None, "--weights", help="SAM weights (default: the shipped ones)."),
+    features: Optional[str] = typer.Option(None, "--features", help="rootsift | sift | superpoint (default: the weights' own, else rootsift)."),
+    superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights"),
+    max_keypoints: int = typer.Option(1024, "--max-keypoints", min=1),
+    resize: int = typer.Option(960, "--resize", min=0, help="Long side of the images in pixels (0: original size)."),
+    ransac: str = typer.Option("ransac", "--ransac", help="ransac | magsac | lmeds (cv2.findEssentialMat)."),
+    ransac_threshold: float = typer.Option(1.0, "--ransac-threshold", min=0.0, help="Pixels (divided by the mean focal)."),
+    confidence: float = typer.Option(0.99999, "--confidence", min=0.0, max=1.0),
+    ratio: float = typer.Option(0.8, "--ratio", help="Lowe ratio of nn-ratio."),
+    match_threshold: Optional[float] = typer.Option(None, "--match-threshold", help="SAM's threshold on the assignment."),
+    max_pairs: Optional[int] = typer.Option(None, "--max-pairs", min=1),
+    device: str = typer.Option("cpu", "--device"),
+    overwrite: bool = typer.Option(False, "--overwrite"),
+):
+    """Relative pose: essential matrix from the matches, exact and approximate AUC at 5/10/20 deg, precision, matching score."""
+    from sam.eval.baselines import build_matcher
+    from sam.eval.pose import RANSAC_METHODS, evaluate_pose, megadepth_samples, pairs_file_samples, pose_report, read_pose_pairs
+    from sam.eval.report import save_report
+    from sam.features import build_extractor
+
+    if (pairs is None) == (megadepth_index is None):
+        raise ValueError("pass either --pairs (with --image-dir) or --megadepth-index")
+    if pairs is not None and image_dir is None:
+        raise ValueError("--pairs needs --image-dir")
+    if image_dir is not None and not image_dir.is_dir():
+        raise FileNotFoundError(f"image folder not found: {image_dir}")
+    if ransac not in RANSAC_METHODS:
+        raise ValueError(f"unknown --ransac '{ransac}': choose one of {', '.join(RANSAC_METHODS)}")
+    if out.suffix.lower() != ".json":
+        raise ValueError(f"the report is JSON: --out must end in .json, not '{out.suffix}'")
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"{out} exists (use --overwrite to replace it)")
+    m = build_matcher(matcher, weights, device, match_threshold=match_threshold, ratio=ratio)
+    feats = features or m.features or "rootsift"
+    extractor = build_extractor(feats, max_keypoints, str(superpoint_weights) if superpoint_weights else None)
+    if m.input_dim is not None and extractor.descriptor_dim != m.input_dim:
+        raise ValueError(f"{feats} descriptors are {extractor.descriptor_dim}-d but the weights expect {m.input_dim}-d")
+    skipped: list = []
+    long_side = resize or None
+    if pairs is not None:
+        pose_pairs = read_pose_pairs(pairs)[:max_pairs] if max_pairs else read_pose_pairs(pairs)
+        total, samples, source = len(pose_pairs), pairs_file_samples(pose_pairs, image_dir, long_side, skipped), {
+            "pairs": str(pairs), "image_dir": str(image_dir)}
+    else:
+        from sam.data.megadepth import read_index
+
+        n = len(read_index(megadepth_index)["pairs"])
+        total = min(n, max_pairs) if max_pairs else n
+        samples = megadepth_samples(megadepth_index, root, long_side, max_pairs, skipped)
+        source = {"megadepth_index": str(megadepth_index), "root": str(root) if root else None}
+    with progress_bar() as bar:
+        task = bar.add_task("pose", total=total, info="")
+        per_pair, timings = evaluate_pose(samples, m, extractor, ransac_threshold, confidence, ransac,
+                                          progress=lambda r: bar.update(task, advance=1, info=f"err {r['error']:.1f} deg"))
+    if not per_pair:
+        raise ValueError(f"no pair could be evaluated ({len(skipped)} skipped: {skipped[0][2] if skipped else 'none'})")
+    settings = {"matcher": matcher, "matcher_info": m.info, "features": feats, "max_keypoints": max_keypoints,
+                "image_long_side": long_side, "ransac": {"method": ransac, "threshold_px": ransac_threshold,
+                                                         "confidence": confidence, "normalised_by": "mean focal"},
+                "epipolar_threshold": 5e-4, **source}
+    report = pose_report(per_pair, skipped, timings, settings)
+    save_report(report, out)
+    if skipped:
+        err_console.print(f"[yellow]warning:[/] skipped {len(skipped)} pairs with unreadable images (listed in the report)")
+    s = report["summary"]
+    auc = " / ".join(f"{v:.1f}" for v in s["auc"].values())
+    approx = " / ".join(f"{v:.1f}" for v in s["approx_auc"].values())
+    console.print(f"{matcher}: {s['pairs']} pairs · AUC@5/10/20 {auc} · approx. {approx} · precision {s['precision']:.1f} "
+                  f"· matching score {s['matching_score']:.1f} -> {out}")

@@ -1,0 +1,204 @@
+"""Inference fast paths (shared-exp / flash cross-attention, folded projections, exp-domain Sinkhorn)
+give the reference results; training and autograd still take the reference path."""
+import copy
+
+import pytest
+import torch
+
+from sam import SAM
+from sam.model import attention
+from sam.model.sinkhorn import exp_optimal_transport, log_optimal_transport, transport_problem
+
+SMALL = dict(input_dim=32, descriptor_dim=64, n_layers=2, num_heads=4, sinkhorn_iterations=50)
+
+
+def structured_model(seed=0, **kw):
+    """NN-initialised (so the noisy copies match) with small random residual branches (so that the
+    attention layers actually change the features and a wrong fast path would show)."""
+    torch.manual_seed(seed)
+    model = SAM(**{**SMALL, "alpha_init": 30.0, "nn_init": True, **kw}).eval()
+    with torch.no_grad():
+        for layer in model.layers:
+            for lin in (layer.mlp0[-1], layer.mlp1[-1]):
+                lin.weight.normal_(0, 0.05)
+        model.posenc.merge[-1].weight.normal_(0, 0.02)
+    return model
+
+
+def reference_of(model):
+    ref = copy.deepcopy(model)
+    ref.conf = {**model.conf, "fast_inference": False, "sinkhorn_mode": "log"}
+    return ref
+
+
+def padded_batch(pairs):
+    """Stack pairs of different sizes into one batch with masks."""
+    M = max(p["image0"]["keypoints"].shape[1] for p in pairs)
+    N = max(p["image1"]["keypoints"].shape[1] for p in pairs)
+
+    def pad(t, n):
+        return torch.cat([t, t.new_zeros((t.shape[0], n - t.shape[1]) + t.shape[2:])], 1)
+
+    batch = {}
+    for key, n in (("image0", M), ("image1", N)):
+        batch[key] = {k: torch.cat([pad(p[key][k], n) for p in pairs]) for k in ("keypoints", "descriptors", "scores")}
+        batch[key]["image_size"] = torch.cat([p[key]["image_size"] for p in pairs])
+        batch[key]["mask"] = torch.stack([torch.arange(n) < p[key]["keypoints"].shape[1] for p in pairs])
+    return batch
+
+
+def assert_same_output(fast, ref, sizes=None, atol=1e-3):
+    """matches0/1 equal, log_assignment close on the valid entries (real rows/cols and dustbins)."""
+    assert torch.equal(fast["matches0"], ref["matches0"])
+    assert torch.equal(fast["matches1"], ref["matches1"])
+    B = fast["log_assignment"].shape[0]
+    for b in range(B):
+        m, n = sizes[b] if sizes else (fast["matches0"].shape[1], fast["matches1"].shape[1])
+        rows = list(range(m)) + [-1]
+        cols = list(range(n)) + [-1]
+        lf = fast["log_assignment"][b][rows][:, cols]
+        lr = ref["log_assignment"][b][rows][:, cols]
+        assert torch.allclose(lf, lr, atol=atol, rtol=1e-4), (lf - lr).abs().max()
+        assert torch.allclose(fast["group_probs0"][b, :m], ref["group_probs0"][b, :m], atol=1e-4)
+
+
+@pytest.mark.parametrize("branch", ["shared_exp", "flash", "chunked"])
+def test_fast_model_equals_reference_on_padded_batch(pair_factory, monkeypatch, branch):
+    per_pair = 4 * 62 * 56  # heads * (M + k) * (N + k) of the padded batch below
+    limit = {"shared_exp": 10 ** 9, "flash": 0, "chunked": per_pair}[branch]  # chunked: one pair per chunk
+    monkeypatch.setattr(attention, "SHARED_EXP_MAX_ELEMENTS", limit)
+    model = structured_model()
+    ref = reference_of(model)
+    pairs = [pair_factory(M=m, N=n, dim=32, seed=s, outliers=0.3)[0] for s, (m, n) in enumerate([(60, 54), (41, 50), (60, 30)])]
+    batch = padded_batch(pairs)
+    with torch.inference_mode():
+        fast_out, ref_out = model(batch), ref(batch)
+    assert (ref_out["matches0"] >= 0).sum() > 30, "the structured inputs must produce matches"
+    sizes = [(p["image0"]["keypoints"].shape[1], p["image1"]["keypoints"].shape[1]) for p in pairs]
+    assert_same_output(fast_out, ref_out, sizes)
+
+
+def test_fast_path_is_used_only_without_autograd(pair_factory, monkeypatch):
+    calls = []
+    real = attention.fast_cross_attention
+    monkeypatch.setattr(attention, "fast_cross_attention", lambda *a, **k: calls.append(1) or real(*a, **k))
+    model = structured_model()
+    data, _, _ = pair_factory(M=30, dim=32)
+    model(data)  # eval mode, autograd on: reference path
+    model.train()
+    out = model(data)
+    model.loss(out, {"gt_matches0": torch.full((1, 30), -1), "gt_matches1": torch.full((1, 30), -1)})["total"].sum().backward()
+    assert not calls
+    model.eval()
+    with torch.no_grad():
+        model(data)
+    assert len(calls) == model.conf["n_layers"]
+
+
+def test_training_forward_and_gradients_are_unchanged_by_the_switch(pair_factory):
+    """With autograd on, fast_inference has no effect at all: identical outputs and gradients."""
+    data, gt0, gt1 = pair_factory(M=30, dim=32)
+    grads = []
+    for flag in (True, False):
+        model = structured_model(fast_inference=flag, sinkhorn_mode="exp" if flag else "log").train()
+        torch.manual_seed(5)  # Gumbel noise
+        out = model(data)
+        model.loss(out, {"gt_matches0": gt0, "gt_matches1": gt1})["total"].sum().backward()
+        grads.append({k: p.grad.clone() for k, p in model.named_parameters() if p.grad is not None})
+    assert grads[0].keys() == grads[1].keys()
+    for k in grads[0]:
+        assert torch.equal(grads[0][k], grads[1][k]), k
+
+
+def test_paper_config_fast_equals_reference(pair_factory):
+    torch.manual_seed(0)
+    model = structured_model(input_dim=256, descriptor_dim=256, n_layers=9, sinkhorn_iterations=100)
+    assert model.conf["num_heads"] == 4 and model.conf["num_groups"] == 2
+    ref = reference_of(model)
+    data, _, _ = pair_factory(M=128, N=120, dim=256, seed=3, outliers=0.3)
+    with torch.inference_mode():
+        fast_out, ref_out = model(data), ref(data)
+    assert (ref_out["matches0"] >= 0).sum() > 40
+    assert_same_output(fast_out, ref_out)
+
+
+def test_folded_projection_cache_follows_new_weights(pair_factory):
+    model = structured_model()
+    data, _, _ = pair_factory(M=40, dim=32)
+    with torch.inference_mode():
+        model(data)  # fills the cache
+    other = structured_model(seed=1)
+    model.load_state_dict(other.state_dict())
+    with torch.inference_mode():
+        assert_same_output(model(data), reference_of(other)(data))
+
+
+def test_parameter_names_unchanged():
+    names = list(SAM(**SMALL).state_dict())
+    assert names == list(SAM(**SMALL, fast_inference=False).state_dict())
+    assert not any("fold" in n or "cache" in n for n in names)
+
+
+def _scores(B, M, N, seed, scale=3.0):
+    g = torch.Generator().manual_seed(seed)
+    s = torch.randn(B, M, N, generator=g) * scale
+    for b in range(B):  # a partial permutation of strong matches
+        k = min(M, N) // 2
+        s[b, torch.randperm(M, generator=g)[:k], torch.randperm(N, generator=g)[:k]] += 4 * scale
+    return s
+
+
+@pytest.mark.parametrize("scale", [1.0, 3.0, 25.0])  # 25: scalings leave e^+-30, absorption kicks in
+def test_exp_sinkhorn_equals_log_sinkhorn(scale):
+    scores = _scores(2, 40, 33, seed=1, scale=scale)
+    m0 = torch.stack([torch.arange(40) < 40, torch.arange(40) < 31])
+    m1 = torch.stack([torch.arange(33) < 25, torch.arange(33) < 33])
+    bin_ = torch.tensor(1.0)
+    ref = log_optimal_transport(scores, bin_, 100, m0, m1)
+    out = exp_optimal_transport(scores, bin_, 100, m0, m1)
+    valid = torch.cat([m0, m0.new_ones(2, 1)], 1)[:, :, None] & torch.cat([m1, m1.new_ones(2, 1)], 1)[:, None, :]
+    assert torch.isfinite(out).all()
+    assert torch.allclose(out[valid], ref[valid], atol=1e-3, rtol=1e-5), (out[valid] - ref[valid]).abs().max()
+    assert (out[~valid] < -1e8).all()
+
+
+@pytest.mark.parametrize("tol", [1e-2, 1e-3])
+def test_early_stopped_sinkhorn_meets_marginals(tol):
+    scores = _scores(2, 64, 50, seed=2)
+    bin_ = torch.tensor(1.0)
+    full = exp_optimal_transport(scores, bin_, 1000)
+    for transport in (exp_optimal_transport, log_optimal_transport):
+        out = transport(scores, bin_, 1000, tol=tol)
+        _, log_mu, log_nu, norm, _, _ = transport_problem(scores, bin_)
+        P = (out + norm[:, None, None]).exp()  # back to the unscaled plan
+        assert (P.sum(2) - log_mu.exp()).abs().sum(1).max() < tol
+        assert (P.sum(1) - log_nu.exp()).abs().sum(1).max() < 1e-4  # columns exact after the last update
+        assert not torch.allclose(out, full, atol=1e-6)  # it did stop early
+    # Both modes stop at the same iteration: the same plan.
+    assert torch.allclose(exp_optimal_transport(scores, bin_, 1000, tol=tol),
+                          log_optimal_transport(scores, bin_, 1000, tol=tol), atol=1e-3)
+
+
+def test_exp_sinkhorn_degenerate_inputs_fall_back():
+    bin_ = torch.tensor(1.0)
+    for shape in [(1, 0, 5), (1, 4, 0)]:
+        s = torch.randn(*shape)
+        assert torch.equal(exp_optimal_transport(s, bin_, 10), log_optimal_transport(s, bin_, 10))
+    s = torch.randn(2, 5, 6)
+    m0 = torch.tensor([[True] * 5, [False] * 5])  # second pair: empty image 0
+    assert torch.equal(exp_optimal_transport(s, bin_, 10, m0), log_optimal_transport(s, bin_, 10, m0))
+
+
+def test_inference_dtype_validated_and_bf16_runs(pair_factory):
+    with pytest.raises(ValueError):
+        SAM(**SMALL, inference_dtype="int8")
+    with pytest.raises(ValueError):
+        SAM(**SMALL, sinkhorn_mode="fast")
+    model = structured_model(inference_dtype="bfloat16")
+    data, _, _ = pair_factory(M=40, dim=32)
+    with torch.inference_mode():
+        out = model(data)
+        ref = reference_of(model)(data)
+    assert out["log_assignment"].dtype == torch.float32
+    agree = (out["matches0"] == ref["matches0"]).float().mean()
+    assert agree > 0.9

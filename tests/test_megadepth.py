@@ -1,0 +1,332 @@
+"""MegaDepth: COLMAP reading, overlap, pair sampling, the index, depth ground truth and the dataset."""
+import shutil
+import struct
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from sam.data import build_dataset, colmap
+from sam.data.depth import depth_ground_truth, pixel_K, project, read_depth
+from sam.data.megadepth import (MegaDepthDataset, SceneInfo, cache_features, load_scene_info, overlap_matrix,
+                                pair_scale_ratio, prepare_megadepth, read_index, sample_pairs)
+from sam.data.pairs import collate, to_model_input
+from sam.data.synthetic_scene import make_scene
+from samcli.main import app
+
+SIZE = (320, 240)
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    out = tmp_path_factory.mktemp("md")
+    make_scene(out, views=5, seed=0, size=SIZE)
+    index = out / "index.npz"
+    prepare_megadepth(out, index, pairs_per_scene=20, overlap_range=(0.1, 0.9))
+    return out, index
+
+
+# ---------------------------------------------------------------- COLMAP and overlap
+def test_overlap_matrix_on_known_sets():
+    ov = overlap_matrix([[1, 2, 3, 4], [3, 4, 5], [1, 2, 3, 4], [9], []])
+    assert ov[0, 2] == 1.0 and ov[2, 0] == 1.0        # identical views
+    assert ov[0, 3] == 0.0 and ov[3, 0] == 0.0        # disjoint views
+    assert ov[0, 1] == pytest.approx(0.5) and ov[1, 0] == pytest.approx(2 / 3)
+    assert (ov[4] == 0).all() and (ov[:, 4] == 0).all()
+
+
+def test_scale_ratio():
+    ids = np.arange(5)
+    assert pair_scale_ratio((ids, np.full(5, 2.0)), (ids, np.full(5, 1.0))) == pytest.approx(2.0)
+    assert pair_scale_ratio((ids, np.full(5, 1.0)), (ids, np.full(5, 2.0))) == pytest.approx(2.0)
+    assert np.isnan(pair_scale_ratio((ids, np.ones(5)), (ids + 10, np.ones(5))))
+
+
+def _write_binary(folder, cams, images, points):
+    """COLMAP's binary layout, written independently of the reader under test."""
+    with open(folder / "cameras.bin", "wb") as f:
+        f.write(struct.pack("<Q", len(cams)))
+        for c in cams.values():
+            f.write(struct.pack("<iiQQ", c.id, colmap.CAMERA_MODELS[c.model][0], c.width, c.height))
+            f.write(struct.pack("<" + "d" * len(c.params), *c.params))
+    with open(folder / "images.bin", "wb") as f:
+        f.write(struct.pack("<Q", len(images)))
+        for im in images.values():
+            f.write(struct.pack("<idddddddi", im.id, *im.qvec, *im.tvec, im.camera_id))
+            f.write(im.name.encode() + b"\x00")
+            f.write(struct.pack("<Q", len(im.xys)))
+            for (x, y), p in zip(im.xys, im.point3D_ids):
+                f.write(struct.pack("<ddq", x, y, p))
+    with open(folder / "points3D.bin", "wb") as f:
+        f.write(struct.pack("<Q", len(points)))
+        for p in points.values():
+            f.write(struct.pack("<QdddBBBd", p.id, *p.xyz, 1, 2, 3, 0.5))
+            f.write(struct.pack("<Q", len(p.image_ids)))
+            for i in p.image_ids:
+                f.write(struct.pack("<ii", int(i), 0))
+
+
+def test_colmap_text_and_binary_agree(tmp_path):
+    R = colmap.qvec_to_rotmat([0.9, 0.1, -0.2, 0.3])
+    np.testing.assert_allclose(colmap.qvec_to_rotmat(colmap.rotmat_to_qvec(R)), R, atol=1e-12)
+    cams = {1: colmap.Camera(1, "PINHOLE", 64, 48, np.array([50.0, 51.0, 32.0, 24.0])),
+            2: colmap.Camera(2, "SIMPLE_RADIAL", 64, 48, np.array([40.0, 31.0, 23.0, 0.01]))}
+    images = {1: colmap.Image(1, colmap.rotmat_to_qvec(R), np.array([0.1, 0.2, 0.3]), 1, "a.jpg",
+                              np.array([[1.0, 2.0], [3.0, 4.0]]), np.array([7, -1])),
+              2: colmap.Image(2, np.array([1.0, 0, 0, 0]), np.zeros(3), 2, "sub/b c.jpg"),  # no 2D points
+              3: colmap.Image(3, np.array([1.0, 0, 0, 0]), np.ones(3), 1, "c.jpg", np.array([[5.0, 6.0]]), np.array([7]))}
+    points = {7: colmap.Point3D(7, np.array([1.0, 2.0, 3.0]), np.array([1, 3]))}
+    (tmp_path / "txt").mkdir()
+    (tmp_path / "bin").mkdir()
+    colmap.write_model_text(tmp_path / "txt", cams, images, points)
+    _write_binary(tmp_path / "bin", cams, images, points)
+    for folder in ("txt", "bin"):
+        c, i, p = colmap.read_model(tmp_path / folder)
+        assert c[2].model == "SIMPLE_RADIAL" and c[2].K()[0, 0] == 40.0 and c[1].K()[1, 1] == 51.0
+        assert i[2].name == "sub/b c.jpg" and len(i[2].xys) == 0
+        np.testing.assert_allclose(i[1].R(), R, atol=1e-9)
+        assert i[1].point3D_ids.tolist() == [7, -1] and i[3].point3D_ids.tolist() == [7]
+        assert sorted(p[7].image_ids.tolist()) == [1, 3]
+
+
+def test_colmap_reader_matches_pycolmap(scene, tmp_path):
+    pycolmap = pytest.importorskip("pycolmap")
+    out, _ = scene
+    rec = pycolmap.Reconstruction(str(out / "synthetic" / "dense0" / "sparse"))
+    rec.write_binary(str(tmp_path))
+    cams, images, points = colmap.read_model(tmp_path)  # binary written by COLMAP itself
+    t_cams, t_images, t_points = colmap.read_model(out / "synthetic" / "dense0" / "sparse")
+    assert len(points) == len(t_points) and len(images) == len(t_images)
+    for k, im in images.items():
+        np.testing.assert_allclose(im.pose(), t_images[k].pose(), atol=1e-6)
+        assert sorted(im.point3D_ids[im.point3D_ids >= 0]) == sorted(t_images[k].point3D_ids)
+
+
+def test_missing_or_malformed_model_is_a_clear_error(tmp_path):
+    with pytest.raises(colmap.ColmapError, match="no COLMAP model"):
+        colmap.read_model(tmp_path)
+    for n in ("cameras", "images", "points3D"):
+        (tmp_path / f"{n}.bin").write_bytes(b"\x05\x00")
+    with pytest.raises(colmap.ColmapError, match="truncated"):
+        colmap.read_model(tmp_path)
+
+
+# ---------------------------------------------------------------- pair sampling and the index
+def test_sample_pairs_respects_range_and_bins():
+    rng = np.random.default_rng(0)
+    n = 40
+    ov = rng.uniform(0, 1, (n, n))
+    info = SceneInfo("s", [f"{i}" for i in range(n)], [""] * n, np.zeros((n, 3, 3)), np.zeros((n, 4, 4)), ov)
+    pairs = sample_pairs(info, 90, (0.1, 0.7), bins=3, rng=rng)
+    assert len(pairs) == 90 and len({(i, j) for i, j, *_ in pairs}) == 90
+    sym = np.minimum(ov, ov.T)
+    for i, j, o, _ in pairs:
+        assert i < j and o == sym[i, j] and 0.1 < o <= 0.7
+    counts = np.histogram([o for _, _, o, _ in pairs], bins=np.linspace(0.1, 0.7, 4))[0]
+    assert (counts == 30).all()
+    # a bin short of candidates hands its share to the others
+    ov2 = np.full((n, n), 0.65)
+    ov2[:3, :3] = 0.15
+    info2 = SceneInfo("s", info.image_paths, info.depth_paths, info.intrinsics, info.poses, ov2)
+    pairs2 = sample_pairs(info2, 30, (0.1, 0.7), bins=3, rng=rng)
+    assert len(pairs2) == 30 and sum(o < 0.3 for _, _, o, _ in pairs2) == 3
+    # scale filter
+    sr = np.where(np.arange(n)[:, None] % 2 == 0, 3.0, np.full((n, n), 1.2))
+    info3 = SceneInfo("s", info.image_paths, info.depth_paths, info.intrinsics, info.poses, ov, scale_ratio=sr)
+    assert all(s <= 2.0 for *_, s in sample_pairs(info3, 50, (0.1, 0.7), rng=rng, max_scale_ratio=2.0))
+
+
+def test_colmap_and_scene_info_paths_give_the_same_index(scene, tmp_path):
+    out, index = scene
+    a = read_index(index)
+    prepare_megadepth(out, tmp_path / "si.npz", scene_info_dir=out / "scene_info", pairs_per_scene=20,
+                      overlap_range=(0.1, 0.9))
+    b = read_index(tmp_path / "si.npz")
+    assert len(a["pairs"]) > 3 and a["config"]["overlap"] == [0.1, 0.9]
+    pa = {(a["image_paths"][i], a["image_paths"][j]): o for (i, j), o in zip(a["pairs"], a["overlap"])}
+    pb = {(b["image_paths"][i], b["image_paths"][j]): o for (i, j), o in zip(b["pairs"], b["overlap"])}
+    assert pa.keys() == pb.keys()
+    for k in pa:
+        assert pa[k] == pytest.approx(pb[k], abs=1e-9) and 0.1 < pa[k] <= 0.9
+    np.testing.assert_allclose(a["poses"], b["poses"], atol=1e-8)
+    assert not any("view_004" in p for p in a["image_paths"])  # the view looking away overlaps nothing
+
+
+def test_corrupt_and_missing_depth_are_reported_and_skipped(scene, tmp_path):
+    src, _ = scene
+    root = tmp_path / "root"
+    shutil.copytree(src, root, ignore=shutil.ignore_patterns("*.npz"))
+    depths = root / "synthetic" / "dense0" / "depths"
+    (depths / "view_001.h5").write_bytes(b"this is not hdf5")
+    (depths / "view_002.h5").unlink()
+    report = prepare_megadepth(root, tmp_path / "i.npz", pairs_per_scene=20, overlap_range=(0.0, 1.0))
+    reasons = {p.split("/")[-1]: r for p, r in report["skipped"]}
+    assert reasons == {"view_001.h5": "corrupt depth file", "view_002.h5": "depth file missing"}
+    idx = read_index(tmp_path / "i.npz")
+    assert not any(n in p for p in idx["image_paths"] for n in ("view_001", "view_002"))
+    assert len(idx["pairs"]) > 0 and [list(x) for x in idx["skipped"]] == [list(x) for x in report["skipped"]]
+    # the CLI reports them and still writes the index
+    result = CliRunner().invoke(app, ["prepare", "megadepth", "--root", str(root), "--out", str(tmp_path / "c.npz"),
+                                      "--overlap", "0.0", "1.0"])
+    assert result.exit_code == 0, result.output
+    assert "skipped" in result.output and "view_002.h5" in result.output and (tmp_path / "c.npz").is_file()
+
+
+def test_depth_that_goes_bad_after_indexing_is_skipped_by_the_dataset(scene, tmp_path):
+    src, index = scene
+    root = tmp_path / "root"
+    shutil.copytree(src, root)
+    data = read_index(index)
+    first = str(data["depth_paths"][data["pairs"][0][0]])
+    (root / first).write_bytes(b"\x89HDF garbage")
+    ds = MegaDepthDataset(index, root=root, long_side=160, num_keypoints=64)
+    with pytest.warns(RuntimeWarning, match="skipped"):
+        item = ds[0]
+    assert ds.failures and "corrupt depth" in ds.failures[0][1]
+    assert item["keypoints0"].shape == (64, 2)
+
+
+def test_index_errors(tmp_path):
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, x=np.zeros(3))
+    with pytest.raises(ValueError, match="not a SAM MegaDepth index"):
+        read_index(bad)
+    with pytest.raises(FileNotFoundError):
+        read_index(tmp_path / "missing.npz")
+    result = CliRunner().invoke(app, ["prepare", "megadepth", "--root", str(tmp_path), "--out", str(tmp_path / "o.npz")])
+    assert result.exit_code == 1 and "no scene" in result.output and "Traceback" not in result.output
+
+
+def test_pickled_scene_info_needs_trust(tmp_path):
+    """D2-Net's scene_info stores object arrays (None for images without depth): loaded only when trusted."""
+    n = 3
+    data = {"image_paths": np.array(["a.jpg", None, "c.jpg"], dtype=object),
+            "depth_paths": np.array(["a.h5", None, "c.h5"], dtype=object),
+            "intrinsics": np.array([np.eye(3)] * n, dtype=object), "poses": np.array([np.eye(4)] * n, dtype=object),
+            "overlap_matrix": np.eye(n)}
+    np.savez(tmp_path / "0000.npz", **data)
+    with pytest.raises(ValueError, match="--trust-pickle"):
+        load_scene_info(tmp_path / "0000.npz", tmp_path)
+    info = load_scene_info(tmp_path / "0000.npz", tmp_path, trust_pickle=True, check_files=False)
+    assert info.image_paths == ["a.jpg", "c.jpg"] and info.overlap.shape == (2, 2)
+    result = CliRunner().invoke(app, ["prepare", "megadepth", "--root", str(tmp_path), "--scene-info", str(tmp_path),
+                                      "--out", str(tmp_path / "o.npz")])
+    assert result.exit_code == 1 and "--trust-pickle" in result.output
+
+
+# ---------------------------------------------------------------- ground truth
+def test_gt_on_identical_views_is_the_identity():
+    rng = np.random.default_rng(0)
+    K = np.array([[100.0, 0, 31.5], [0, 100.0, 23.5], [0, 0, 1]])
+    depth = np.full((48, 64), 5.0, np.float32)
+    depth[:, :8] = 0  # unknown depth: ignored
+    kpts = rng.uniform(0, [63, 47], (40, 2))
+    gt0, gt1 = depth_ground_truth(kpts, kpts, depth, depth, K, K, np.eye(4), (64, 48), (64, 48))
+    known = kpts[:, 0] >= 9
+    assert (gt0[known] == np.arange(40)[known]).all() and (gt1[known] == np.arange(40)[known]).all()
+    assert (gt0[kpts[:, 0] < 7] == -2).all()
+
+
+def test_gt_translation_on_a_fronto_parallel_plane():
+    """Camera 1 moved 0.5 along x in front of a plane at z = 5: image shift f * 0.5 / 5 = -10 px."""
+    K = np.array([[100.0, 0, 49.5], [0, 100.0, 39.5], [0, 0, 1]])
+    depth = np.full((80, 100), 5.0, np.float32)
+    T = np.eye(4)
+    T[0, 3] = -0.5
+    k0 = np.array([[30.0, 40.0], [50.0, 20.0], [60.0, 60.0], [5.0, 40.0]])
+    k1 = np.array([[20.0, 40.0], [40.0, 20.0], [57.0, 66.0], [90.0, 10.0]])  # 2 exact, 1 far off, 1 unrelated
+    p, valid, vis = project(k0, depth, K, K, T, depth, (100, 80))
+    np.testing.assert_allclose(p[:2], k1[:2], atol=1e-9)
+    assert not vis[3]  # leaves image 1
+    gt0, gt1 = depth_ground_truth(k0, k1, depth, depth, K, K, T, (100, 80), (100, 80))
+    assert gt0.tolist() == [0, 1, -1, -1] and gt1[:2].tolist() == [0, 1]
+
+
+def test_occlusion_by_depth_consistency():
+    K = np.array([[100.0, 0, 49.5], [0, 100.0, 39.5], [0, 0, 1]])
+    d0 = np.full((80, 100), 5.0, np.float32)
+    d1 = d0.copy()
+    d1[30:50, 40:60] = 2.0  # something in front, seen only by camera 1
+    p, valid, vis = project(np.array([[50.0, 40.0], [10.0, 10.0]]), d0, K, K, np.eye(4), d1, (100, 80))
+    assert valid.all() and vis.tolist() == [False, True]
+
+
+def test_gt_matches_reproject_consistently(scene):
+    out, index = scene
+    ds = MegaDepthDataset(index, long_side=320, num_keypoints=512)
+    best = int(np.argmax(ds.data["overlap"]))
+    item = ds[best]
+    k0, k1 = item["keypoints0"].numpy().astype(np.float64), item["keypoints1"].numpy().astype(np.float64)
+    g0, g1 = item["gt_matches0"].numpy(), item["gt_matches1"].numpy()
+    a, b = ds.pairs[best]
+    d0 = read_depth(out / str(ds.data["depth_paths"][a]))
+    d1 = read_depth(out / str(ds.data["depth_paths"][b]))
+    K0, K1, T = item["K0"].numpy().astype(np.float64), item["K1"].numpy().astype(np.float64), item["T_0to1"].numpy().astype(np.float64)
+    np.testing.assert_allclose(K0, pixel_K(ds.data["intrinsics"][a]), atol=1e-4)  # no resize at 320 px
+    pos = np.nonzero(g0 >= 0)[0]
+    assert len(pos) > 30
+    assert (g1[g0[pos]] == pos).all() and ((g1 >= 0).sum() == len(pos))
+    p01, _, vis0 = project(k0, d0, K0, K1, T, d1, SIZE)
+    p10, _, vis1 = project(k1, d1, K1, K0, np.linalg.inv(T), d0, SIZE)
+    e01 = np.linalg.norm(p01[pos] - k1[g0[pos]], axis=1)
+    e10 = np.linalg.norm(p10[g0[pos]] - k0[pos], axis=1)
+    assert vis0[pos].all() and vis1[g0[pos]].all() and (e01 < 3).all() and (e10 < 3).all()
+    # no half-pixel bias: residuals of the positives are centred
+    assert np.abs((p01[pos] - k1[g0[pos]]).mean(0)).max() < 0.3 and np.median(e01) < 1.0
+    # unmatched keypoints project far from every keypoint of the other image
+    neg = np.nonzero(g0 == -1)[0]
+    assert len(neg) > 0
+    d = np.linalg.norm(np.nan_to_num(p01[neg], posinf=1e9)[:, None] - k1[None], axis=-1).min(1)
+    assert (d > 5).all()
+
+
+def test_dataset_feeds_the_model(scene):
+    from sam import SAM
+    from sam.config import load_config
+
+    _, index = scene
+    cfg = load_config("configs/megadepth.yaml", ["data.megadepth.long_side=160", "data.megadepth.num_keypoints=128"])
+    ds = build_dataset(index, cfg, max_pairs=2)
+    assert len(ds) == 2 and ds.attrs["descriptor_dim"] == 128 and ds.attrs["features"] == "rootsift"
+    batch = collate([ds[0], ds[1]])
+    assert batch["keypoints0"].shape == (2, 128, 2) and batch["T_0to1"].shape == (2, 4, 4)
+    torch.manual_seed(0)
+    model = SAM(input_dim=128, descriptor_dim=32, n_layers=1, num_heads=2, sinkhorn_iterations=5)
+    loss = model.loss(model(to_model_input(batch)), batch)["total"].mean()
+    assert torch.isfinite(loss)
+    loss.backward()
+    with pytest.raises(ValueError, match="unknown data.format"):
+        build_dataset(index, {"data": {"format": "nope"}})
+
+
+def test_feature_cache_gives_the_same_items(scene, tmp_path):
+    _, index = scene
+    cache = tmp_path / "features.h5"
+    report = cache_features(index, cache, long_side=200, num_keypoints=100)
+    assert report["failed"] == [] and report["images"] == len(set(read_index(index)["image_paths"]))
+    live = MegaDepthDataset(index, long_side=200, num_keypoints=100, max_pairs=1)[0]
+    cached = MegaDepthDataset(index, long_side=200, num_keypoints=100, max_pairs=1, cache=cache)[0]
+    np.testing.assert_allclose(cached["keypoints0"].numpy(), live["keypoints0"].numpy(), atol=1e-3)
+    assert torch.equal(cached["gt_matches0"], live["gt_matches0"])
+    with pytest.raises(ValueError, match="feature cache"):
+        MegaDepthDataset(index, long_side=320, num_keypoints=100, cache=cache)
+
+
+def test_overlap_matrix_without_scipy(monkeypatch):
+    import builtins
+    import sys
+
+    real_import = builtins.__import__
+
+    def no_scipy(name, *args, **kwargs):
+        if name.startswith("scipy"):
+            raise ImportError(name)
+        return real_import(name, *args, **kwargs)
+
+    sets = [[1, 2, 3, 4], [3, 4, 5], [9], []]
+    expected = overlap_matrix(sets)
+    monkeypatch.setattr(builtins, "__import__", no_scipy)
+    for mod in [m for m in sys.modules if m.startswith("scipy")]:
+        monkeypatch.delitem(sys.modules, mod)
+    np.testing.assert_array_equal(overlap_matrix(sets), expected)

@@ -1,0 +1,221 @@
+"""Pose evaluation: AUCs, essential-matrix pose, SuperGlue pairs files (with EXIF rotations), the CLI."""
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from sam.data.depth import project, read_depth
+from sam.data.megadepth import MegaDepthDataset, prepare_megadepth
+from sam.data.synthetic_scene import make_scene
+from sam.eval.metrics import approximate_auc, pose_auc
+from sam.eval.pose import (epipolar_errors, estimate_relative_pose, evaluate_pose_pair, gt_match_counts,
+                           parse_pose_pairs, pose_error, rotate_intrinsics, rotate_pose_inplane, summarize_pose)
+from sam.io.weights import DEFAULT_WEIGHTS
+from samcli.main import app
+
+SIZE = (320, 240)
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    out = tmp_path_factory.mktemp("pose")
+    make_scene(out, views=5, seed=0, size=SIZE)
+    prepare_megadepth(out, out / "index.npz", pairs_per_scene=20, overlap_range=(0.1, 1.0))
+    return out
+
+
+def _superglue_pose_auc(errors, thresholds):
+    """SuperGlue's own implementation (utils.py), as the reference."""
+    sort_idx = np.argsort(errors)
+    errors = np.array(errors.copy())[sort_idx]
+    recall = (np.arange(len(errors)) + 1) / len(errors)
+    errors = np.r_[0.0, errors]
+    recall = np.r_[0.0, recall]
+    aucs = []
+    for t in thresholds:
+        last_index = np.searchsorted(errors, t)
+        r = np.r_[recall[:last_index], recall[last_index - 1]]
+        e = np.r_[errors[:last_index], t]
+        aucs.append(np.trapezoid(r, x=e) / t)
+    return aucs
+
+
+def test_pose_auc_on_known_inputs():
+    errors = [1.0, 2.0, 3.0, 100.0]
+    # recall 0, .25, .5, .75 at errors 0..3 then flat to 5: (0.125 + 0.375 + 0.625 + 1.5) / 5
+    assert pose_auc(errors, [5])[0] == pytest.approx(0.525)
+    assert approximate_auc(errors, [5, 10]) == pytest.approx([0.75, 0.75])
+    assert pose_auc([0.0] * 4, [5, 10, 20]) == pytest.approx([1.0, 1.0, 1.0])
+    assert pose_auc([np.inf] * 3, [5]) == [0.0]
+    rng = np.random.default_rng(0)
+    e = np.concatenate([rng.exponential(8, 200), [np.inf] * 10])
+    assert pose_auc(e, [5, 10, 20]) == pytest.approx(_superglue_pose_auc(e, [5, 10, 20]))
+    s = summarize_pose([{"error": v, "precision": 0.5, "matching_score": 0.1, "matches": 3} for v in errors])
+    assert s["auc"]["5"] == pytest.approx(52.5) and s["approx_auc"]["10"] == pytest.approx(75.0)
+    assert s["precision"] == pytest.approx(50.0) and s["failed_estimates"] == 0
+
+
+def _two_views(rng, n=200):
+    K = np.array([[300.0, 0, 160], [0, 310.0, 120], [0, 0, 1]])
+    X = rng.uniform([-2, -1.5, 4], [2, 1.5, 8], (n, 3))
+    a = np.deg2rad(8)
+    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, [-0.8, 0.1, 0.05]
+    p0 = X @ K.T
+    X1 = X @ R.T + T[:3, 3]
+    p1 = X1 @ K.T
+    return p0[:, :2] / p0[:, 2:], p1[:, :2] / p1[:, 2:], K, T
+
+
+def test_pose_from_exact_correspondences():
+    rng = np.random.default_rng(0)
+    k0, k1, K, T = _two_views(rng)
+    R, t, inliers = estimate_relative_pose(k0, k1, K, K)
+    err_R, err_t = pose_error(T, R, t)
+    assert err_R < 0.01 and err_t < 0.05 and inliers.all()
+    assert pose_error(T, R, -t) == pytest.approx((err_R, err_t))  # the sign of t is not observable
+    assert epipolar_errors(k0, k1, T, K, K).max() < 1e-10
+    assert estimate_relative_pose(k0[:4], k1[:4], K, K) is None
+    # outliers: a third of the matches shuffled -> RANSAC still recovers the pose, precision counts them
+    m = np.arange(len(k0))
+    m[:60] = np.roll(m[:60], 7)
+    rec = evaluate_pose_pair(k0, k1, m, K, K, T)
+    # the 140 true matches are correct; a few shuffled ones may fall near their epipolar line by chance
+    assert rec["error"] < 0.5 and 0.7 <= rec["precision"] < 0.8 and rec["inliers"] >= 140
+    none = evaluate_pose_pair(k0, k1, np.full(len(k0), -1), K, K, T)
+    assert none["error"] == np.inf and none["precision"] == 0.0
+
+
+def test_exif_rotation_keeps_projections_consistent():
+    """A point projected by the rotated K / T lands where np.rot90 moves its pixel."""
+    W, H = 40, 30
+    K = np.array([[35.0, 0, 18.3], [0, 33.0, 16.1], [0, 0, 1]])
+    T = np.eye(4)
+    X = np.array([[0.2, -0.1, 2.0]])
+    x, y = (X @ K.T)[0, :2] / (X @ K.T)[0, 2]
+    xi, yi = int(round(x)), int(round(y))  # a pixel off the centre, so every turn moves it
+    img = np.zeros((H, W), np.uint8)
+    img[yi, xi] = 255
+    X_exact = np.linalg.inv(K) @ np.array([xi, yi, 1.0]) * 2.0  # the 3D point of that exact pixel
+    for rot in (1, 2, 3):
+        Kr = rotate_intrinsics(K, (W, H), rot)
+        Tr = rotate_pose_inplane(T, rot)
+        Xr = Tr[:3, :3] @ X_exact + Tr[:3, 3]
+        pr = Kr @ Xr
+        yr, xr = np.argwhere(np.rot90(img, rot) == 255)[0]
+        np.testing.assert_allclose(pr[:2] / pr[2], [xr, yr], atol=1e-9)
+
+
+def test_parse_pose_pairs():
+    K = " ".join(map(str, np.eye(3).ravel()))
+    T = " ".join(map(str, np.eye(4).ravel()))
+    pairs = parse_pose_pairs(f"# comment\na.jpg b.jpg 0 1 {K} {K} {T}\n\n")
+    assert len(pairs) == 1 and pairs[0].rot1 == 1 and pairs[0].T_0to1.shape == (4, 4)
+    with pytest.raises(ValueError, match="38 columns"):
+        parse_pose_pairs("a.jpg b.jpg")
+    with pytest.raises(ValueError, match="quarter turns"):
+        parse_pose_pairs(f"a.jpg b.jpg 0 5 {K} {K} {T}")
+    with pytest.raises(ValueError, match="no pairs"):
+        parse_pose_pairs("# nothing\n")
+
+
+def test_gt_match_counts():
+    c = gt_match_counts(np.array([1, 0, -1, 2, 3]), np.array([1, 2, 0, -2, -1]))
+    assert c == {"n_pred": 3, "n_correct": 1, "n_gt": 3}
+
+
+def test_pose_from_depth_gt_on_the_synthetic_scene(scene):
+    """Exact correspondences from depth give a near-zero pose error; GT keypoint matches (within 3 px) a small one."""
+    index = scene / "index.npz"
+    ds = MegaDepthDataset(index, long_side=None, num_keypoints=1024)
+    best = int(np.argmax(ds.data["overlap"]))
+    item = ds[best]
+    a, b = ds.pairs[best]
+    K0, K1, T = (item[k].numpy().astype(np.float64) for k in ("K0", "K1", "T_0to1"))
+    k0 = item["keypoints0"].numpy().astype(np.float64)
+    d0, d1 = read_depth(scene / str(ds.data["depth_paths"][a])), read_depth(scene / str(ds.data["depth_paths"][b]))
+    p01, _, vis = project(k0, d0, K0, K1, T, d1, SIZE)
+    assert vis.sum() > 50
+    R, t, _ = estimate_relative_pose(k0[vis], p01[vis], K0, K1)
+    assert max(pose_error(T, R, t)) < 0.1
+    g0 = item["gt_matches0"].numpy()
+    rec = evaluate_pose_pair(k0, item["keypoints1"].numpy(), g0, K0, K1, T)
+    assert rec["matches"] > 50 and rec["precision"] > 0.95 and rec["error"] < 3.0
+
+
+def _run(args):
+    result = CliRunner().invoke(app, args)
+    return result.exit_code, result.output
+
+
+def test_eval_pose_cli_pairs_file_and_index_agree(scene, tmp_path):
+    imgs = scene / "synthetic" / "dense0" / "imgs"
+    code, out = _run(["eval", "pose", "--pairs", str(scene / "synthetic" / "pairs_gt.txt"), "--image-dir", str(imgs),
+                      "--out", str(tmp_path / "a.json"), "--matcher", "nn-mutual", "--max-keypoints", "128"])
+    assert code == 0, out
+    a = json.loads((tmp_path / "a.json").read_text())
+    assert a["ransac"] == {"method": "ransac", "threshold_px": 1.0, "confidence": 0.99999, "normalised_by": "mean focal"}
+    assert a["image_long_side"] == 960 and a["per_pair"][0]["image_size0"] == list(SIZE)
+    assert set(a["summary"]["auc"]) == {"5", "10", "20"} and 0 <= a["summary"]["auc"]["20"] <= 100
+    assert a["summary"]["pairs"] == len((scene / "synthetic" / "pairs_gt.txt").read_text().splitlines())
+    code, out = _run(["eval", "pose", "--megadepth-index", str(scene / "index.npz"), "--out", str(tmp_path / "b.json"),
+                      "--matcher", "nn-mutual", "--max-keypoints", "128"])
+    assert code == 0, out
+    b = json.loads((tmp_path / "b.json").read_text())
+    ea = {(p["name0"], p["name1"]): p for p in a["per_pair"]}
+    common = 0
+    for p in b["per_pair"]:
+        key = (p["name0"].split("/")[-1], p["name1"].split("/")[-1])
+        if key in ea:  # same images, same K and T through the two conventions -> the same numbers
+            assert p["matches"] == ea[key]["matches"] and p["correct"] == ea[key]["correct"]
+            assert p["err_R"] == pytest.approx(ea[key]["err_R"], abs=1e-6)
+            common += 1
+    assert common >= 3
+
+
+def test_eval_pose_cli_with_a_sam_model_and_errors(scene, tmp_path):
+    from sam import SAM
+    from sam.io.weights import save_weights
+
+    w = tmp_path / "w.safetensors"
+    save_weights(SAM(input_dim=128, descriptor_dim=32, n_layers=1, num_heads=2, sinkhorn_iterations=10), w,
+                 {"features": "rootsift"})
+    imgs = scene / "synthetic" / "dense0" / "imgs"
+    pairs = scene / "synthetic" / "pairs_gt.txt"
+    code, out = _run(["eval", "pose", "--pairs", str(pairs), "--image-dir", str(imgs), "--out", str(tmp_path / "s.json"),
+                      "--weights", str(w), "--max-pairs", "2", "--max-keypoints", "128", "--ransac", "magsac"])
+    assert code == 0, out
+    r = json.loads((tmp_path / "s.json").read_text())
+    assert r["matcher"] == "sam" and r["summary"]["pairs"] == 2 and r["ransac"]["method"] == "magsac"
+    # a missing image is reported and skipped
+    lines = pairs.read_text().splitlines()
+    bad = tmp_path / "pairs.txt"
+    bad.write_text("\n".join(["missing.png " + lines[0].split(" ", 1)[1]] + lines[:1]) + "\n")
+    code, out = _run(["eval", "pose", "--pairs", str(bad), "--image-dir", str(imgs), "--out", str(tmp_path / "m.json"),
+                      "--matcher", "nn-mutual", "--max-keypoints", "64"])
+    assert code == 0 and "skipped 1" in out
+    assert len(json.loads((tmp_path / "m.json").read_text())["skipped"]) == 1
+    for args, msg in [(["--pairs", str(pairs)], "--image-dir"), ([], "either --pairs"),
+                      (["--pairs", str(tmp_path / "s.json"), "--image-dir", str(imgs)], "38 columns"),
+                      (["--megadepth-index", str(pairs)], "MegaDepth index"),
+                      (["--pairs", str(pairs), "--image-dir", str(imgs), "--ransac", "x"], "unknown --ransac")]:
+        code, out = _run(["eval", "pose", "--out", str(tmp_path / "e.json"), "--matcher", "nn-mutual", *args])
+        assert code == 1 and msg in out and "Traceback" not in out, out
+
+
+@pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped weights weights/sam_sift.safetensors not present")
+def test_shipped_sam_ranks_above_nn_mutual_on_the_synthetic_scene(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rank")
+    make_scene(out, views=7, seed=5, size=(480, 360))
+    pairs, imgs = out / "synthetic" / "pairs_gt.txt", out / "synthetic" / "dense0" / "imgs"
+    summary = {}
+    for m in ("sam", "nn-mutual"):
+        code, msg = _run(["eval", "pose", "--pairs", str(pairs), "--image-dir", str(imgs), "--out", str(out / f"{m}.json"),
+                          "--matcher", m, "--max-keypoints", "512"])
+        assert code == 0, msg
+        summary[m] = json.loads((out / f"{m}.json").read_text())["summary"]
+    mean_auc = {m: np.mean(list(s["auc"].values())) for m, s in summary.items()}
+    assert mean_auc["sam"] > mean_auc["nn-mutual"], summary
+    assert summary["sam"]["precision"] > summary["nn-mutual"]["precision"], summary

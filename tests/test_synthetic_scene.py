@@ -1,0 +1,93 @@
+"""The synthetic scene: exact depth and poses in the MegaDepth layout, overlap from identical to disjoint."""
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from sam.data import colmap
+from sam.data.depth import read_depth, sample_depth
+from sam.data.megadepth import load_scene_info
+from sam.data.synthetic_scene import build_planes, default_cameras, make_scene, procedural_texture, render
+from samcli.main import app
+
+SIZE = (320, 240)
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    out = tmp_path_factory.mktemp("scene")
+    report = make_scene(out, views=5, seed=0, size=SIZE)
+    return out, report
+
+
+def test_layout_and_colmap_model(scene):
+    out, report = scene
+    dense = out / "synthetic" / "dense0"
+    assert sorted(p.name for p in (dense / "imgs").iterdir()) == [f"view_{k:03d}.png" for k in range(5)]
+    cams, images, points = colmap.read_model(dense / "sparse")
+    assert len(cams) == len(images) == 5 and len(points) == report["points3D"]
+    info = load_scene_info(out / "scene_info" / "synthetic.npz", out)
+    for k, im in enumerate(sorted(images.values(), key=lambda im: im.name)):
+        np.testing.assert_allclose(im.pose(), info.poses[k], atol=1e-9)
+        np.testing.assert_allclose(cams[im.camera_id].K(), info.intrinsics[k], atol=1e-9)
+        assert info.image_paths[k].endswith(im.name)
+
+
+def test_observations_reproject_exactly_onto_the_depth_maps(scene):
+    """Every 3D point of the model projects onto its stored 2D observation, and the depth map there is its z."""
+    out, _ = scene
+    dense = out / "synthetic" / "dense0"
+    cams, images, points = colmap.read_model(dense / "sparse")
+    checked = 0
+    for im in images.values():
+        depth = read_depth(dense / "depths" / im.name.replace(".png", ".h5"))
+        K = cams[im.camera_id].K()
+        X = np.stack([points[int(p)].xyz for p in im.point3D_ids]) @ im.R().T + im.tvec
+        uv = X @ K.T
+        np.testing.assert_allclose(uv[:, :2] / uv[:, 2:], im.xys, atol=2e-3)   # COLMAP pixel convention
+        d, valid = sample_depth(depth, im.xys - 0.5)                              # depth maps: OpenCV pixels
+        assert valid.mean() > 0.95
+        rel = np.abs(d[valid] - X[valid, 2]) / X[valid, 2]
+        assert np.median(rel) < 1e-4 and (rel < 0.01).all()
+        checked += len(im.xys)
+    assert checked > 1000
+
+
+def test_overlap_spans_high_to_none(scene):
+    _, report = scene
+    ov = np.minimum(report["overlap"], report["overlap"].T)
+    arc = ov[:4, :4][~np.eye(4, dtype=bool)]
+    assert arc.max() > 0.5 and arc.min() > 0.05 and arc.min() < 0.4   # high to low along the arc
+    assert (ov[4, :4] == 0).all()                                     # the view looking away sees none of it
+    assert (np.diag(ov) == 1).all()
+
+
+def test_identical_views_have_overlap_one_and_disjoint_zero(tmp_path):
+    cams = default_cameras(3, (160, 120), np.random.default_rng(1))
+    report = make_scene(tmp_path, seed=1, size=(160, 120), textures="procedural", cameras=[cams[0], cams[0], cams[2]])
+    ov = report["overlap"]
+    assert ov[0, 1] == 1.0 and ov[1, 0] == 1.0
+    assert ov[0, 2] == 0.0 and ov[2, 0] == 0.0 and ov[1, 2] == 0.0
+
+
+def test_rendering_is_deterministic_and_depth_is_positive_where_known():
+    rng = np.random.default_rng(3)
+    planes = build_planes([procedural_texture(rng, 128) for _ in range(6)], rng)
+    view = default_cameras(2, (96, 72), rng)[0]
+    img_a, depth_a = render(planes, view)
+    img_b, depth_b = render(planes, view)
+    assert np.array_equal(img_a, img_b) and np.array_equal(depth_a, depth_b)
+    assert depth_a.dtype == np.float32 and (depth_a >= 0).all() and (depth_a > 0).mean() > 0.5
+    assert img_a.std() > 10  # textured, not blank
+
+
+def test_cli(tmp_path):
+    runner = CliRunner()
+    args = ["prepare", "synthetic-scene", "--out", str(tmp_path), "--views", "3", "--size", "96", "72",
+            "--textures", "procedural"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "synthetic" / "pairs_gt.txt").is_file()
+    again = runner.invoke(app, args)
+    assert again.exit_code == 1 and "exists" in again.output and "Traceback" not in again.output
+    bad = runner.invoke(app, ["prepare", "synthetic-scene", "--out", str(tmp_path / "x"), "--textures", str(tmp_path / "none")])
+    assert bad.exit_code == 1 and "not found" in bad.output

@@ -1,0 +1,139 @@
+"""Training: run directory contents, exact resume after kill -9, DDP on gloo, non-finite batches."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from sam.config import load_config, parse_override
+from sam.io.weights import load_model
+from samcli.main import app
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "configs" / "tiny.yaml"
+
+
+def _losses(run: Path) -> dict:
+    return {m["step"]: m["loss"] for m in map(json.loads, (run / "metrics.jsonl").read_text().splitlines()) if "loss" in m}
+
+
+def _train_cmd(data, val, out, *extra):
+    return [sys.executable, "-m", "samcli.main", "train", "--config", str(TINY), "--data", str(data), "--val", str(val),
+            "--out", str(out), "--quiet", "--set", "train.num_threads=1", *extra]
+
+
+def test_run_directory_contents(tiny_pairs, tmp_path):
+    train, val = tiny_pairs
+    r = CliRunner().invoke(app, ["train", "--config", str(TINY), "--data", str(train), "--val", str(val),
+                                 "--out", str(tmp_path / "run"), "--max-steps", "6", "--quiet"])
+    assert r.exit_code == 0, r.output
+    run = tmp_path / "run"
+    for name in ("config.yaml", "metrics.jsonl", "checkpoint_last.pt", "checkpoint_best.pt", "model.safetensors", "curves.png"):
+        assert (run / name).is_file(), name
+    records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in records if "loss" in r] == list(range(1, 7))
+    assert all({"loss", "lr"} <= set(r) for r in records if "loss" in r)
+    assert any({"precision", "recall", "f1"} <= set(r) for r in records)
+    model = load_model(run / "model.safetensors")
+    assert model.conf["descriptor_dim"] == 32 and not model.training
+    ckpt = torch.load(run / "checkpoint_last.pt", weights_only=True)
+    assert ckpt["step"] == 6
+    # an existing run is not overwritten by accident
+    r = CliRunner().invoke(app, ["train", "--config", str(TINY), "--data", str(train), "--out", str(run), "--quiet"])
+    assert r.exit_code == 1 and "--resume" in r.output
+
+
+def test_kill_9_then_resume_matches_uninterrupted_run(tiny_pairs, tmp_path):
+    train, val = tiny_pairs
+    steps = ["--max-steps", "10", "--set", "train.val_every=1000"]
+    ref = tmp_path / "ref"
+    subprocess.run(_train_cmd(train, val, ref, *steps), check=True, capture_output=True, cwd=ROOT)
+    crash = tmp_path / "crash"
+    proc = subprocess.Popen(_train_cmd(train, val, crash, *steps), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
+    deadline = time.time() + 120
+    while time.time() < deadline:  # kill -9 somewhere after step 5, between or during checkpoints
+        if (crash / "metrics.jsonl").is_file() and len(_losses(crash)) >= 5:
+            break
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert len(_losses(crash)) < 10, "the run finished before it could be killed"
+    subprocess.run(_train_cmd(train, val, crash, "--resume", *steps), check=True, capture_output=True, cwd=ROOT)
+    a, b = _losses(ref), _losses(crash)
+    assert sorted(a) == sorted(b) == list(range(1, 11))
+    for s in a:
+        assert a[s] == pytest.approx(b[s], rel=1e-6, abs=1e-7), s
+
+
+def test_checkpoint_write_failure_keeps_last_good(tiny_pairs, tmp_path, monkeypatch):
+    from sam.train import checkpoint
+
+    train, val = tiny_pairs
+    run = tmp_path / "run"
+    assert CliRunner().invoke(app, ["train", "--config", str(TINY), "--data", str(train), "--out", str(run),
+                                    "--max-steps", "2", "--quiet"]).exit_code == 0
+    good = torch.load(run / "checkpoint_last.pt", weights_only=True)["step"]
+
+    def broken_save(obj, f, *a, **k):
+        Path(f).write_bytes(b"partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(checkpoint.torch, "save", broken_save)
+    with pytest.raises(OSError):
+        checkpoint.save_checkpoint(run / "checkpoint_last.pt", torch.nn.Linear(1, 1), torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=1),
+                                   torch.optim.lr_scheduler.LambdaLR(torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=1), lambda s: 1), 99, 0.0, {})
+    monkeypatch.undo()
+    assert torch.load(run / "checkpoint_last.pt", weights_only=True)["step"] == good
+    assert not list(run.glob(".checkpoint_last.pt.tmp*"))
+
+
+def test_non_finite_batch_is_skipped(tiny_pairs, tmp_path):
+    train, val = tiny_pairs
+    poisoned = tmp_path / "poisoned.h5"
+    poisoned.write_bytes(train.read_bytes())
+    with h5py.File(poisoned, "r+") as f:
+        for key in f["pairs"]:
+            d = f["pairs"][key]["descriptors0"]
+            d[...] = np.full(d.shape, np.nan, d.dtype)
+            break
+    r = CliRunner().invoke(app, ["train", "--config", str(TINY), "--data", str(poisoned), "--out", str(tmp_path / "run"),
+                                 "--quiet", "--set", "train.batch_size=4"])
+    assert r.exit_code == 0, r.output
+    records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert any(rec.get("skipped") for rec in records)
+    model = load_model(tmp_path / "run" / "model.safetensors")
+    assert all(torch.isfinite(p).all() for p in model.parameters())
+
+
+def test_config_overrides():
+    cfg = load_config(TINY, ["model.n_layers=3", "train.lr=0.5", "data.val_pairs=null"])
+    assert cfg["model"]["n_layers"] == 3 and cfg["train"]["lr"] == 0.5 and cfg["data"]["val_pairs"] is None
+    assert parse_override("a.b=[1, 2]") == {"a": {"b": [1, 2]}}
+    with pytest.raises(KeyError):
+        load_config(TINY, ["model.not_a_key=1"])
+    r = CliRunner().invoke(app, ["train", "--config", str(TINY), "--out", "/tmp/x", "--set", "train.nope=1"])
+    assert r.exit_code == 1 and "unknown config key" in r.output
+
+
+@pytest.mark.slow
+def test_ddp_two_gloo_processes(tiny_pairs, tmp_path):
+    train, val = tiny_pairs
+    out = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
+           "-m", "samcli.main", "train", "--config", str(TINY), "--data", str(train), "--out", str(out), "--quiet",
+           "--max-steps", "3", "--set", "train.log_samples=true", "--set", "train.num_threads=1"]
+    r = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    ranks = [json.loads((out / f"samples_rank{i}.json").read_text()) for i in (0, 1)]
+    s0, s1 = set(ranks[0]["samples"]), set(ranks[1]["samples"])
+    assert len(ranks[0]["samples"]) == 3 * 2 and s0.isdisjoint(s1)
+    assert ranks[0]["weights_sha256"] == ranks[1]["weights_sha256"]
+    assert (out / "model.safetensors").is_file()
