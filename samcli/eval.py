@@ -200,7 +200,45 @@ def efficiency(
         console.print(f"report -> {out}")
 
 
+@user_errors
+def pair(
+    image0: Path = typer.Argument(..., help="First image."),
+    image1: Path = typer.Argument(..., help="Second image."),
+    homography: Path = typer.Option(..., "--homography", help="Ground-truth H_0to1: text 3x3 or OpenCV .xml/.yml."),
+    matcher: List[str] = typer.Option(["sam", "nn-mutual", "nn-ratio"], "--matcher", help=MATCHER_HELP + " (repeatable)"),
+    weights: Optional[Path] = typer.Option(None, "--weights", help="SAM safetensors (default: the shipped weights)."),
+    max_keypoints: int = typer.Option(1024, "--max-keypoints", min=1),
+    features: str = typer.Option("rootsift", "--features"),
+    resize: Optional[int] = typer.Option(None, "--resize", min=16),
+    threshold: float = typer.Option(3.0, "--threshold", min=0.0, help="Correct-match threshold (px)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="JSON report."),
+):
+    """One real pair with a GT homography: correct matches, precision at 3 px, corner error, per matcher."""
+    from rich.table import Table
+
+    from sam.eval.baselines import build_matcher
+    from sam.eval.pair import evaluate_image_pair
+    from sam.eval.report import save_report
+    from sam.features import build_extractor
+
+    extractor = build_extractor(features, max_keypoints)
+    rows = []
+    for name in matcher:
+        m = build_matcher(name, weights if name.startswith("sam") else None)
+        rows.append(evaluate_image_pair(image0, image1, homography, m, extractor, resize, threshold))
+    table = Table(title=f"{image0.name} -> {image1.name} · {features} {max_keypoints} keypoints · correct = error < {threshold:g} px")
+    for col in ("matcher", "matches", "correct", "precision %", "corner err px"):
+        table.add_column(col, justify="right")
+    for r in rows:
+        table.add_row(r["matcher"], str(r["matches"]), str(r["correct"]), f"{r['precision']:.1f}", f"{r['corner_error']:.2f}")
+    console.print(table)
+    if out is not None:
+        save_report({"image0": str(image0), "image1": str(image1), "homography": str(homography), "rows": rows}, out)
+        console.print(f"report -> {out}")
+
+
 def register(eval_app: typer.Typer) -> None:
+    eval_app.command("pair")(pair)
     eval_app.command("homography")(homography)
     eval_app.command("hpatches")(hpatches)
     eval_app.command("efficiency")(efficiency)

@@ -39,17 +39,39 @@ def _image_path(seq: Path, k: int) -> Path:
 
 
 def read_homography(path) -> np.ndarray:
-    """A 3x3 homography from a whitespace-separated text file (HPatches' H_1_k)."""
+    """A 3x3 homography from a whitespace-separated text file (HPatches' H_1_k) or an OpenCV
+    FileStorage .xml/.yml (e.g. opencv's H1to3p.xml; the first matrix node is read)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"missing homography file {path}")
-    try:
-        H = np.loadtxt(path, dtype=np.float64)
-    except ValueError as e:
-        raise ValueError(f"{path} is not a 3x3 homography: {e}") from e
+    if path.suffix.lower() in (".xml", ".yml", ".yaml"):
+        H = _read_opencv_matrix(path)
+    else:
+        try:
+            H = np.loadtxt(path, dtype=np.float64)
+        except ValueError as e:
+            raise ValueError(f"{path} is not a 3x3 homography: {e}") from e
     if H.shape != (3, 3) or not np.isfinite(H).all() or abs(np.linalg.det(H)) < 1e-12:
         raise ValueError(f"{path} is not an invertible 3x3 homography")
     return H
+
+
+def _read_opencv_matrix(path: Path) -> np.ndarray:
+    import cv2
+
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except cv2.error as e:
+        raise ValueError(f"{path} is not an OpenCV matrix file") from e
+    try:
+        root = fs.root()
+        for name in root.keys():
+            mat = root.getNode(name).mat()
+            if mat is not None:
+                return np.asarray(mat, np.float64)
+    finally:
+        fs.release()
+    raise ValueError(f"{path} holds no matrix")
 
 
 def list_sequences(root, exclude=D2NET_EXCLUDED) -> list[Path]:
