@@ -22,6 +22,8 @@ base:                       # training config, merged over sam.config.DEFAULT_CO
     sinkhorn_iterations: 50
     train_sinkhorn_iterations: 20
     nn_init: true           # start at soft mutual NN (DESIGN.md): short budgets converge
+    alpha_init: 400.0       # 50 * sqrt(C): initial score = 50 x RootSIFT cosine (as configs/cpu.yaml)
+    dustbin_init: 45.0
   data:
     max_train_pairs: null
   train:

@@ -33,6 +33,7 @@ def homography(
     translation: Optional[float] = typer.Option(None, "--translation"),
     photometric: Optional[float] = typer.Option(None, "--photometric", help="Photometric change strength in [0, 1]."),
     min_texture: int = typer.Option(100, "--min-texture", help="Skip photos with fewer SIFT keypoints at 640 px."),
+    exclude_from: List[Path] = typer.Option([], "--exclude-from", help="Skip the photos (and their variants) of these pair files, e.g. train.h5."),
     store_images: bool = typer.Option(False, "--store-images", help="Also store both grayscale views."),
     superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights"),
     overwrite: bool = typer.Option(False, "--overwrite"),
@@ -54,7 +55,7 @@ def homography(
         task = bar.add_task("pairs", total=num_pairs, info="")
         report = prepare_homography(images, out, num_pairs, num_keypoints, features, seed, workers, val_fraction,
                                     val_out, cfg, store_images, overwrite, str(superpoint_weights) if superpoint_weights else None,
-                                    min_texture, split_seed, only_val, progress=lambda: bar.advance(task))
+                                    min_texture, split_seed, only_val, exclude_from, progress=lambda: bar.advance(task))
     if report["unreadable"]:
         err_console.print(f"[yellow]warning:[/] skipped {len(report['unreadable'])} unreadable images")
     if report["textureless"]:

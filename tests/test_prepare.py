@@ -131,3 +131,14 @@ def test_cli_errors_and_overwrite(photo_dir, tmp_path):
     assert (tmp_path / "o.h5").read_bytes() == before
     assert runner.invoke(app, args + ["--overwrite"]).exit_code == 0
     assert not list(tmp_path.glob(".o.h5.tmp*"))
+
+
+def test_exclude_from_keeps_evaluation_photos_out_of_training(tiny_pairs, photo_dir, tmp_path):
+    train, _ = tiny_pairs
+    prepare_homography([photo_dir], tmp_path / "eval.h5", 4, num_keypoints=16, seed=5, min_texture=10,
+                       exclude_from=[train])
+    used = {p["source"] for p in _pairs(train).values()}
+    held = {p["source"] for p in _pairs(tmp_path / "eval.h5").values()}
+    from pathlib import Path
+
+    assert held and not ({source_group(Path(p)) for p in held} & {source_group(Path(p)) for p in used})

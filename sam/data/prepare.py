@@ -162,7 +162,7 @@ def write_pairs(out: Path, images: list[Path], num_pairs: int, num_keypoints: in
 def prepare_homography(image_dirs, out, num_pairs, num_keypoints=512, features="rootsift", seed=0, workers=1,
                        val_fraction=0.0, val_out=None, cfg: HomographyConfig | None = None, store_images=False,
                        overwrite=False, superpoint_weights=None, min_texture=100, split_seed=0,
-                       only_val=False, progress=None) -> dict:
+                       only_val=False, exclude_from=(), progress=None) -> dict:
     """Split photos by source, then write the train file (and the val file when val_fraction > 0)."""
     cfg = cfg or HomographyConfig()
     out = Path(out)
@@ -174,6 +174,15 @@ def prepare_homography(image_dirs, out, num_pairs, num_keypoints=512, features="
         if t.exists() and not overwrite:
             raise FileExistsError(f"{t} exists (use --overwrite to replace it)")
     images = list_images(image_dirs)
+    if exclude_from:  # never evaluate on a photo another pair file (e.g. the train split) was made from
+        used = set()
+        for other in exclude_from:
+            with h5py.File(other, "r") as f:
+                used |= {str(f["pairs"][k].attrs["source"]) for k in f["pairs"]}
+        used_groups = {source_group(Path(p)) for p in used}
+        images = [p for p in images if str(p) not in used and source_group(p) not in used_groups]
+        if not images:
+            raise ImageError("every image is excluded by --exclude-from")
     init = (features, num_keypoints, cfg.to_dict(), superpoint_weights)
     counts = list(_run(_texture, [str(p) for p in images], init, workers, chunksize=1))
     unreadable = [str(p) for p, c in zip(images, counts) if c < 0]
