@@ -26,6 +26,7 @@ base:                       # training config, merged over sam.config.DEFAULT_CO
     dustbin_init: 45.0
   data:
     max_train_pairs: null
+    mask_padding: true      # padding keypoints exist only to stack batches: hide them from model and loss
   train:
     seed: 0
     batch_size: 8

@@ -16,6 +16,7 @@ model:
   dustbin_init: 45.0      # 50 x 0.9: RootSIFT cosine between true matches (~0.97) and best wrong (~0.88)
 data:
   val_pairs: 200
+  mask_padding: false     # as the shipped run; evaluation masks padding keypoints (see README)
 train:
   epochs: 3
   schedule_steps: 2000

@@ -16,6 +16,7 @@ DEFAULT_CONFIG = {
         "val": None,
         "max_train_pairs": None,
         "val_pairs": 200,        # pairs used for the periodic validation
+        "mask_padding": False,   # hide the random padding keypoints (score 0) from the model and the loss
         "format": "pairs",       # pairs (h5 of `prepare homography`) | megadepth (index of `prepare megadepth`)
         "megadepth": {           # options of data.format megadepth (sam.data.build_dataset)
             "root": None,        # dataset root (default: the one stored in the index)

@@ -64,6 +64,8 @@ def homography(
     ransac_threshold: float = typer.Option(3.0, "--ransac-threshold", min=0.0, help="RANSAC inlier threshold (px)."),
     match_threshold: Optional[float] = typer.Option(None, "--match-threshold", min=0.0, max=1.0, help="SAM's θ (default: from the weights)."),
     compare: List[Path] = typer.Option([], "--compare", help="Earlier homography reports to show in the same table (repeatable)."),
+    mask_padding: bool = typer.Option(True, "--mask-padding/--no-mask-padding",
+                                      help="Hide the random keypoints that fill images up to K (score 0) from every matcher and the metrics."),
     device: str = typer.Option("cpu", "--device", help="cpu | cuda"),
 ):
     """Table 1: precision / recall / F1 at 3 px and AUC of the RANSAC homography's corner error (1/3/5/10 px)."""
@@ -79,7 +81,7 @@ def homography(
     with progress_bar() as bar:
         task = bar.add_task(f"homography · {matcher}", total=len(dataset), info="")
         report = evaluate_homography(dataset, m, batch_size, max_pairs, threshold, "ransac", ransac_threshold,
-                                     progress=lambda n: bar.advance(task, n))
+                                     mask_padding=mask_padding, progress=lambda n: bar.advance(task, n))
     _notices(report)
     save_report(report, out)
     table = compact_table(f"Homography estimation · {data.name} · {report['summary']['pairs']} pairs · "

@@ -62,8 +62,21 @@ def collate(items: list[dict]) -> dict:
     return {k: torch.stack([it[k] for it in items]) for k in items[0]}
 
 
-def to_model_input(batch: dict) -> dict:
-    """A collated batch -> the model's {"image0": {...}, "image1": {...}} input."""
-    return {f"image{i}": {"keypoints": batch[f"keypoints{i}"], "descriptors": batch[f"descriptors{i}"],
-                          "scores": batch[f"scores{i}"], "image_size": batch.get(f"image_size{i}", batch["image_size"])}
-            for i in (0, 1)}
+def to_model_input(batch: dict, mask_padding: bool = False) -> dict:
+    """A collated batch -> the model's {"image0": {...}, "image1": {...}} input. With `mask_padding`, the
+    random keypoints that fill each image up to K (score 0) are masked out, as if they were not there."""
+    out = {f"image{i}": {"keypoints": batch[f"keypoints{i}"], "descriptors": batch[f"descriptors{i}"],
+                         "scores": batch[f"scores{i}"], "image_size": batch.get(f"image_size{i}", batch["image_size"])}
+           for i in (0, 1)}
+    if mask_padding:
+        for i in (0, 1):
+            out[f"image{i}"]["mask"] = batch[f"scores{i}"] > 0
+    return out
+
+
+def ignore_padding(gt_matches: torch.Tensor, scores: torch.Tensor, other_scores: torch.Tensor) -> torch.Tensor:
+    """Ground truth [B, M] with padding keypoints (score 0), and matches to padding keypoints of the other
+    image, marked ignored (-2)."""
+    partner_real = other_scores.gather(1, gt_matches.clamp(min=0)) > 0
+    keep = (scores > 0) & ((gt_matches < 0) | partner_real)
+    return torch.where(keep, gt_matches, torch.full_like(gt_matches, -2))

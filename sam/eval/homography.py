@@ -80,11 +80,13 @@ def check_compatible(matcher, attrs: dict, source: str) -> list[str]:
 
 def evaluate_homography(data, matcher, batch_size: int = 8, max_pairs: int | None = None, threshold: float = 3.0,
                         ransac: str = "ransac", ransac_threshold: float = 3.0, auc_thresholds=AUC_THRESHOLDS,
-                        progress=None) -> dict:
+                        mask_padding: bool = True, progress=None) -> dict:
     """Table 1 over an h5 pair file (or a PairDataset): precision / recall / F1 at `threshold` px and the
     AUC of the corner error of the RANSAC homography, for any matcher of `sam.eval.baselines`.
-    `progress(n)` is called after each batch of n pairs. Returns the report (summary + per-pair rows)."""
-    from ..data.pairs import PairDataset, collate, to_model_input
+    `progress(n)` is called after each batch of n pairs. Returns the report (summary + per-pair rows).
+    With `mask_padding` (default) the random keypoints that only fill images up to K are hidden from every
+    matcher and ignored by the metrics: real use (`samcli match`, `match-pairs`) never pads."""
+    from ..data.pairs import PairDataset, collate, ignore_padding, to_model_input
 
     dataset = data if isinstance(data, PairDataset) else PairDataset(data, max_pairs)
     notices = check_compatible(matcher, dataset.attrs, dataset.path)
@@ -95,7 +97,9 @@ def evaluate_homography(data, matcher, batch_size: int = 8, max_pairs: int | Non
         items = [dataset[i] for i in range(start, min(n, start + batch_size))]
         batch = collate(items)
         t = time.perf_counter()
-        pred = matcher(to_model_input(batch))
+        pred = matcher(to_model_input(batch, mask_padding))
+        if mask_padding:
+            batch["gt_matches0"] = ignore_padding(batch["gt_matches0"], batch["scores0"], batch["scores1"])
         t_match += time.perf_counter() - t
         m0 = pred["matches0"].numpy()
         for b in range(len(items)):
@@ -112,7 +116,8 @@ def evaluate_homography(data, matcher, batch_size: int = 8, max_pairs: int | Non
     return {"kind": "homography", "matcher": matcher.name, "matcher_info": matcher.info, "data": str(dataset.path),
             "data_features": str(dataset.attrs.get("features", "")), "notices": notices,
             "settings": {"threshold_px": threshold, "ransac": ransac, "ransac_threshold_px": ransac_threshold,
-                         "auc_thresholds_px": list(auc_thresholds), "batch_size": batch_size},
+                         "auc_thresholds_px": list(auc_thresholds), "batch_size": batch_size,
+                         "mask_padding": mask_padding},
             "summary": summary, "time_s": time.perf_counter() - t0, "per_pair": per_pair}
 
 

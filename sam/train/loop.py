@@ -15,7 +15,7 @@ import torch
 
 from ..config import dump_config
 from ..data import build_dataset
-from ..data.pairs import collate, to_model_input
+from ..data.pairs import collate, ignore_padding, to_model_input
 from ..eval.homography import pair_match_counts, summarize
 from ..eval.pose import gt_match_counts
 from ..io.atomic import write_text_atomic
@@ -60,7 +60,15 @@ def to_device(batch: dict, device) -> dict:
 
 
 @torch.no_grad()
-def validate(model: SAM, dataset, num_pairs: int, batch_size: int, device) -> dict:
+def hide_padding(batch: dict) -> dict:
+    """The batch with padding keypoints ignored by the ground truth (the model input masks them)."""
+    batch = dict(batch)
+    batch["gt_matches0"] = ignore_padding(batch["gt_matches0"], batch["scores0"], batch["scores1"])
+    batch["gt_matches1"] = ignore_padding(batch["gt_matches1"], batch["scores1"], batch["scores0"])
+    return batch
+
+
+def validate(model: SAM, dataset, num_pairs: int, batch_size: int, device, mask_padding: bool = False) -> dict:
     """Precision / recall / F1 at 3 px on the first `num_pairs` pairs (eval mode, no Gumbel noise)."""
     was_training = model.training
     model.eval()
@@ -68,7 +76,9 @@ def validate(model: SAM, dataset, num_pairs: int, batch_size: int, device) -> di
     n = min(num_pairs, len(dataset))
     for start in range(0, n, batch_size):
         batch = collate([dataset[i] for i in range(start, min(n, start + batch_size))])
-        pred = model(to_model_input(to_device(batch, device)))
+        if mask_padding:
+            batch = hide_padding(batch)
+        pred = model(to_model_input(to_device(batch, device), mask_padding))
         for b in range(len(batch["gt_matches0"])):
             matches0 = pred["matches0"][b].cpu().numpy()
             if "H_0to1" in batch:
@@ -207,9 +217,12 @@ class Trainer:
         if tc["log_samples"]:
             self.samples_seen.extend(indices)
         batch = to_device(collate([self.train_set[i] for i in indices]), self.device)
+        mask_padding = self.cfg["data"].get("mask_padding", False)
+        if mask_padding:
+            batch = hide_padding(batch)
         use_bf16 = tc["bf16"] and self.device.type == "cuda"
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=use_bf16):
-            pred = self.net(to_model_input(batch))
+            pred = self.net(to_model_input(batch, mask_padding))
             losses = self.model.loss(pred, batch)
         loss = losses["total"].mean()
         self.optimizer.zero_grad(set_to_none=True)
@@ -259,7 +272,8 @@ class Trainer:
                 t_last, n_last, recent = time.time(), 0, []
             is_best = False
             if self.val_set is not None and (done % tc["val_every"] == 0 or done == self.stop_step) and main:
-                last_val = validate(self.model, self.val_set, self.cfg["data"]["val_pairs"], tc["batch_size"], self.device)
+                last_val = validate(self.model, self.val_set, self.cfg["data"]["val_pairs"], tc["batch_size"], self.device,
+                                    self.cfg["data"].get("mask_padding", False))
                 self._log({"step": done, **last_val})
                 if last_val["f1"] > self.best_f1:
                     self.best_f1, is_best = last_val["f1"], True
