@@ -1,0 +1,45 @@
+"""Regression tests of the shipped model on a real viewpoint pair it never saw (opencv's graf1 -> graf3)."""
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from sam.eval.baselines import build_matcher
+from sam.eval.pair import evaluate_image_pair
+from sam.features import build_extractor
+from sam.io.weights import DEFAULT_WEIGHTS, load_model
+from samcli.main import app
+
+ASSETS = Path(__file__).resolve().parents[1] / "assets"
+pytestmark = pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped weights not present")
+
+
+def test_shipped_weights_load_with_their_config():
+    model = load_model()
+    assert model.conf["input_dim"] == 128 and not model.training
+    assert model.weights_meta["features"] == '"rootsift"'
+
+
+def test_graf_against_the_nn_baselines():
+    """The shipped CPU model on the same 1024 RootSIFT keypoints as the baselines: more precise than
+    NN-mutual and within 10% of NN+mutual+ratio's correct matches, with a usable homography. (The issue's
+    goal — precision >= 80% with more correct matches than NN-ratio — is not reached yet: see README.)"""
+    extractor = build_extractor("rootsift", 1024)
+    rows = {name: evaluate_image_pair(ASSETS / "graf1.png", ASSETS / "graf3.png", ASSETS / "H1to3p.xml",
+                                      build_matcher(name), extractor)
+            for name in ("sam", "nn-mutual", "nn-ratio")}
+    sam = rows["sam"]
+    assert sam["precision"] > rows["nn-mutual"]["precision"] + 5, rows
+    assert sam["correct"] >= 0.9 * rows["nn-ratio"]["correct"], rows
+    assert sam["corner_error"] < 10.0, rows
+
+
+def test_match_command_on_the_example_pair(tmp_path):
+    r = CliRunner().invoke(app, ["match", str(ASSETS / "graf1.png"), str(ASSETS / "graf3.png"),
+                                 "--out", str(tmp_path / "vis.png"), "--save", str(tmp_path / "m.npz")])
+    assert r.exit_code == 0, r.output
+    import numpy as np
+
+    m = np.load(tmp_path / "m.npz")
+    assert len(m["matches"]) > 50 and m["inliers"].mean() > 0.5
+    assert (tmp_path / "vis.png").stat().st_size > 10_000
