@@ -26,7 +26,7 @@ import torch
 
 from .features import Features
 from .io import hloc
-from .io.images import read_image
+from .io.images import decode_image
 
 Progress = Callable[[str, int, int], None]  # (stage, done, total)
 
@@ -202,7 +202,8 @@ def match_pairs(pairs_path, image_dir, features_path, matches_path, matcher=None
     try:
         for i, n in enumerate(need):
             notices: list = []
-            feats = matcher.extract(read_image(image_dir / n), resize, notices)
+            image, size = decode_image(image_dir / n)  # huge images: decoded reduced, keypoints in original px
+            feats = matcher.extract(image, resize, notices, size)
             resized += bool(notices)
             if len(feats) and feats.descriptors.shape[1] != input_dim:
                 raise ValueError(f"the extractor gave {feats.descriptors.shape[1]}-d descriptors, the model expects {input_dim}-d")

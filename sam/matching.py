@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from .features import Features, build_extractor, to_gray
-from .io.images import read_image, resize_long_side
+from .io.images import decode_image, resize_long_side
 from .io.weights import DEFAULT_WEIGHTS, load_model
 
 MAX_IMAGE_SIDE = 2000  # larger images are downscaled (with a notice) before feature extraction
@@ -123,18 +123,23 @@ class Matcher:
                              f"expect {self.model.conf['input_dim']}-d")
         self.device = device
 
-    def extract(self, image: np.ndarray, resize: int | None = None, notices: list | None = None) -> Features:
-        """Features in the pixels of `image`, whatever resizing happens inside."""
+    def extract(self, image: np.ndarray, resize: int | None = None, notices: list | None = None,
+                original_size: tuple[int, int] | None = None) -> Features:
+        """Features in the pixels of the original image, whatever resizing happens inside. `original_size`
+        (W, H): the size of the picture that `image` is a reduced decoding of (sam.io.images.decode_image)."""
         gray = to_gray(image)
         h, w = gray.shape
+        W, H = original_size or (w, h)
         if h < 2 or w < 2:
-            raise ValueError(f"image of {w}x{h} pixels is too small to match")
+            raise ValueError(f"image of {W}x{H} pixels is too small to match")
         long_side = resize or (MAX_IMAGE_SIDE if max(h, w) > MAX_IMAGE_SIDE else None)
         small, scale = resize_long_side(gray, long_side)
-        if scale != 1.0 and notices is not None and not resize:
-            notices.append(f"image of {w}x{h} resized to {small.shape[1]}x{small.shape[0]} for matching")
+        if (scale != 1.0 or (W, H) != (w, h)) and notices is not None and not resize:
+            notices.append(f"image of {W}x{H} resized to {small.shape[1]}x{small.shape[0]} for matching")
         feats = self.extractor.extract(small)
-        return feats.scaled(1 / scale, 1 / scale, (w, h)) if scale != 1.0 else feats
+        if scale == 1.0 and (W, H) == (w, h):
+            return feats
+        return feats.scaled(W / w / scale, H / h / scale, (W, H))
 
     @torch.inference_mode()
     def match_features(self, f0: Features, f1: Features) -> dict:
@@ -149,16 +154,22 @@ class Matcher:
         return {k: out[k][0].cpu().numpy() for k in ("matches0", "matching_scores0", "groups0", "groups1")}
 
     def match(self, image0, image1, resize: int | None = None, ransac: str = "homography",
-              ransac_threshold: float | None = None) -> MatchResult:
-        """Match two images (paths or arrays). Keypoints and matches come back in original pixels."""
+              ransac_threshold: float | None = None, original_sizes=(None, None)) -> MatchResult:
+        """Match two images (paths or arrays). Keypoints and matches come back in original pixels;
+        `original_sizes` ((W, H) or None per image) for arrays decoded at reduced size (decode_image)."""
         timings, notices = {}, []
         t = time.perf_counter()
-        img0 = read_image(image0) if isinstance(image0, (str, Path)) else image0
-        img1 = read_image(image1) if isinstance(image1, (str, Path)) else image1
+        sizes = list(original_sizes)
+        images = []
+        for i, image in enumerate((image0, image1)):
+            if isinstance(image, (str, Path)):
+                image, sizes[i] = decode_image(image)
+            images.append(image)
+        img0, img1 = images
         timings["load"] = time.perf_counter() - t
         t = time.perf_counter()
-        f0 = self.extract(img0, resize, notices)
-        f1 = self.extract(img1, resize, notices)
+        f0 = self.extract(img0, resize, notices, sizes[0])
+        f1 = self.extract(img1, resize, notices, sizes[1])
         timings["features"] = time.perf_counter() - t
         for i, f in enumerate((f0, f1)):
             if len(f) == 0:

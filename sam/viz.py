@@ -31,6 +31,12 @@ def _side_by_side(img0, img1, height: int, gap: int = 8):
     return canvas, layout
 
 
+def _keypoint_scales(result: MatchResult, height: int) -> tuple[float, float]:
+    """Canvas px per keypoint px: keypoints are in original pixels, also when the images passed to the
+    drawing were decoded at reduced size (sam.io.images.decode_image)."""
+    return height / result.image_size0[1], height / result.image_size1[1]
+
+
 def _confidence_color(c: float):
     """Low confidence yellow-ish to high confidence green (BGR)."""
     c = float(np.clip(c, 0, 1))
@@ -45,7 +51,8 @@ def _banner(canvas, text):
 
 def draw_matches(img0, img1, result: MatchResult, height: int = 480, max_lines: int = 2000) -> np.ndarray:
     """BGR picture: match lines, inliers coloured by confidence, RANSAC outliers in red."""
-    canvas, ((s0, x0), (s1, x1)) = _side_by_side(img0, img1, height)
+    canvas, ((_, x0), (_, x1)) = _side_by_side(img0, img1, height)
+    s0, s1 = _keypoint_scales(result, height)
     pairs = result.pairs
     scores = result.matching_scores0[pairs[:, 0]] if len(pairs) else np.zeros(0)
     inl = result.inliers if result.inliers is not None and len(result.inliers) == len(pairs) else np.ones(len(pairs), bool)
@@ -68,6 +75,7 @@ def draw_matches(img0, img1, result: MatchResult, height: int = 480, max_lines: 
 def draw_groups(img0, img1, result: MatchResult, height: int = 480) -> np.ndarray:
     """BGR picture: every keypoint coloured by its group (0 = overlap), in both images."""
     canvas, layout = _side_by_side(img0, img1, height)
+    layout = [(s, ox) for s, (_, ox) in zip(_keypoint_scales(result, height), layout)]
     dim = (canvas.astype(np.float32) * 0.6).astype(np.uint8)  # dimmed so the points stand out
     for kpts, groups, (s, ox) in ((result.keypoints0, result.groups0, layout[0]), (result.keypoints1, result.groups1, layout[1])):
         for (x, y), g in zip(kpts, groups):
@@ -95,6 +103,8 @@ def save_image(path, image: np.ndarray) -> None:
     from .io.atomic import write_bytes_atomic
 
     ext = Path(path).suffix.lower() or ".png"
+    if not cv2.haveImageWriter("x" + ext):
+        raise ValueError(f"cannot write a picture as '{ext}': use .png or .jpg")
     ok, buf = cv2.imencode(ext, image)
     if not ok:
         raise ValueError(f"cannot write an image as '{ext}'")

@@ -22,7 +22,7 @@ import gradio as gr
 import numpy as np
 import PIL.Image
 
-from .io.images import ImageError, read_image
+from .io.images import ImageError, decode_image
 from .io.weights import DEFAULT_WEIGHTS
 from .matching import MAX_IMAGE_SIDE, Matcher
 from .model import default_conf
@@ -78,11 +78,12 @@ def _out_dir() -> Path:
     return _OUT_DIR
 
 
-def _read(path, which: str) -> np.ndarray:
+def _read(path, which: str) -> tuple[np.ndarray, tuple[int, int]]:
+    """(BGR image, original (W, H)); huge images are decoded at reduced size (sam.io.images.decode_image)."""
     if path is None or (isinstance(path, str) and not path.strip()):
         raise gr.Error(f"Please upload {which}.", title="Missing image")
     try:
-        return read_image(path, grayscale=False)
+        return decode_image(path, grayscale=False)
     except ImageError as e:
         raise gr.Error(f"{which}: {str(e).replace(str(path), Path(path).name)}", title="Unreadable image") from e
 
@@ -111,7 +112,7 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     group picture [H, W', 3] RGB, statistics dict, path of the saved matches).
     Bad input raises gr.Error (shown in the page); notices become gr.Info / gr.Warning.
     """
-    img0, img1 = _read(image0, "the first image"), _read(image1, "the second image")
+    (img0, size0), (img1, size1) = _read(image0, "the first image"), _read(image1, "the second image")
     if ransac not in RANSAC_METHODS:
         raise gr.Error(f"RANSAC must be one of {', '.join(RANSAC_METHODS)}, not '{ransac}'")
     if save_format not in SAVE_FORMATS:
@@ -132,7 +133,7 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
         with _RUN_LOCK:
             matcher.model.conf["match_threshold"] = match_threshold
             result = matcher.match(img0, img1, resize if resize >= 16 else None, ransac,
-                                   ransac_threshold if ransac != "none" else None)
+                                   ransac_threshold if ransac != "none" else None, original_sizes=(size0, size1))
     except (ValueError, FileNotFoundError) as e:
         raise gr.Error(str(e).splitlines()[0]) from e
     notices = list(result.notices)

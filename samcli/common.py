@@ -1,7 +1,9 @@
-"""Shared CLI plumbing: one-line errors instead of tracebacks, a console, progress bars."""
+"""Shared CLI plumbing: one-line errors instead of tracebacks, a console, progress bars, SIGTERM handling."""
 from __future__ import annotations
 
 import functools
+import os
+import signal
 import sys
 
 import typer
@@ -14,13 +16,48 @@ err_console = Console(stderr=True)
 USER_ERRORS = (FileNotFoundError, FileExistsError, ValueError, KeyError, OSError, RuntimeError)
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised in the main process so that `finally` blocks run (temporary files are removed)."""
+
+
+def _on_sigterm(signum, frame):
+    if os.getpid() != _MAIN_PID:  # a forked worker: die as usual, quietly
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGTERM)
+        return
+    raise Terminated()
+
+
+_MAIN_PID = os.getpid()
+
+
+def install_signal_handlers() -> None:
+    """SIGTERM -> Terminated in the main process (one line 'terminated', exit 143, no half-written files)."""
+    global _MAIN_PID
+    _MAIN_PID = os.getpid()
+    signal.signal(signal.SIGTERM, _on_sigterm)
+
+
 def fail(message: str, code: int = 1):
     err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
 
+def error_message(e: BaseException) -> str:
+    """One line for an expected error: OSError as 'reason: path', KeyError as 'missing key K'."""
+    if isinstance(e, OSError) and e.strerror and e.filename is not None:  # '[Errno 20] Not a directory: 'x'' -> ...
+        msg = f"{e.strerror}: {e.filename}"
+    else:
+        msg = str(e) or e.__class__.__name__
+        if isinstance(e, KeyError):
+            msg = f"missing key {msg}"
+    lines = [line for line in msg.splitlines() if line.strip()]
+    return lines[0] if lines else e.__class__.__name__
+
+
 def user_errors(fn):
-    """Turn expected failures (bad paths, bad files, bad values) into one line on stderr and exit 1."""
+    """Turn expected failures (bad paths, bad files, bad values) into one line on stderr and exit 1;
+    Ctrl-C / SIGTERM into 'interrupted' / 'terminated' and exit 130 / 143."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -31,17 +68,24 @@ def user_errors(fn):
         except KeyboardInterrupt:
             err_console.print("interrupted")
             sys.exit(130)
+        except Terminated:
+            err_console.print("terminated")
+            sys.exit(143)
         except USER_ERRORS as e:
-            msg = str(e) or e.__class__.__name__
-            if isinstance(e, KeyError):
-                msg = f"missing key {msg}"
-            fail(msg.splitlines()[0] if msg else e.__class__.__name__)
+            fail(error_message(e))
 
     return wrapper
 
 
 def progress_bar(**kwargs):
+    """A rich progress bar on stderr; when the block fails it disappears, so the error stays the only line."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-                    TimeElapsedColumn(), TimeRemainingColumn(), console=err_console, **kwargs)
+    class _Progress(Progress):
+        def __exit__(self, exc_type, exc, tb):
+            if exc_type is not None:
+                self.live.transient = True
+            return super().__exit__(exc_type, exc, tb)
+
+    return _Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                     TimeElapsedColumn(), TimeRemainingColumn(), console=err_console, **kwargs)

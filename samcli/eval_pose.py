@@ -71,8 +71,8 @@ def pose(
         task = bar.add_task("pose", total=total, info="")
         per_pair, timings = evaluate_pose(samples, m, extractor, ransac_threshold, confidence, ransac,
                                           progress=lambda r: bar.update(task, advance=1, info=f"err {r['error']:.1f} deg"))
-    if not per_pair:
-        raise ValueError(f"no pair could be evaluated ({len(skipped)} skipped: {skipped[0][2] if skipped else 'none'})")
+        if not per_pair:  # inside the bar, so that it disappears and the error is the only line
+            raise ValueError(f"no pair could be evaluated ({len(skipped)} skipped: {skipped[0][2] if skipped else 'none'})")
     settings = {"matcher": matcher, "matcher_info": m.info, "features": feats, "max_keypoints": max_keypoints,
                 "image_long_side": long_side, "ransac": {"method": ransac, "threshold_px": ransac_threshold,
                                                          "confidence": confidence, "normalised_by": "mean focal"},

@@ -35,6 +35,9 @@ app.command("bench")(bench.bench)
 
 
 def main():
+    from .common import install_signal_handlers
+
+    install_signal_handlers()  # SIGTERM: clean exit, temporary files removed
     app()
 
 

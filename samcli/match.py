@@ -27,7 +27,9 @@ def match(
     """Match two images with SAM; keypoints and matches in original-image pixels."""
     from rich.table import Table
 
-    from sam.io.images import read_image
+    import cv2
+
+    from sam.io.images import decode_image
     from sam.matching import Matcher
     from sam.viz import draw_result, save_image
 
@@ -35,9 +37,11 @@ def match(
         raise ValueError(f"--ransac must be homography, fundamental or none, not '{ransac}'")
     if save is not None and save.suffix.lower() not in (".npz", ".json", ".h5"):
         raise ValueError(f"--save must end in .npz, .json or .h5, not '{save.suffix}'")
-    img0, img1 = read_image(image0, grayscale=False), read_image(image1, grayscale=False)
+    if out is not None and not cv2.haveImageWriter("x" + (out.suffix.lower() or ".png")):
+        raise ValueError(f"--out must be a picture (.png, .jpg), not '{out.suffix}'")
+    (img0, size0), (img1, size1) = decode_image(image0, grayscale=False), decode_image(image1, grayscale=False)
     matcher = Matcher(weights, max_keypoints, threshold, superpoint_weights=str(superpoint_weights) if superpoint_weights else None)
-    result = matcher.match(img0, img1, resize, ransac, ransac_threshold)
+    result = matcher.match(img0, img1, resize, ransac, ransac_threshold, original_sizes=(size0, size1))
     for notice in result.notices:
         err_console.print(f"[yellow]notice:[/] {notice}")
     s = result.summary()

@@ -137,6 +137,8 @@ def synthetic_scene(
 
     from sam.data.synthetic_scene import make_scene
 
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file: give a folder")
     with progress_bar() as bar:
         task = bar.add_task("views", total=views, info="")
         report = make_scene(out, views, seed, tuple(size), name, textures, overwrite=overwrite, progress=lambda: bar.advance(task))

@@ -7,6 +7,7 @@ h5 schema (version 1): root attrs `schema_version`, `features`, `num_keypoints`,
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import re
 import json
@@ -132,15 +133,16 @@ def _write_pair(group: h5py.Group, pair: dict, source: str, store_images: bool):
 
 def write_pairs(out: Path, images: list[Path], num_pairs: int, num_keypoints: int, features: str,
                 cfg: HomographyConfig, seed: int, workers: int = 1, store_images: bool = False,
-                split: str = "train", superpoint_weights: str | None = None, progress=None) -> dict:
-    """Generate `num_pairs` pairs from `images` into `out` (atomically). Returns counts."""
+                split: str = "train", superpoint_weights: str | None = None, progress=None, atomic: bool = True) -> dict:
+    """Generate `num_pairs` pairs from `images` into `out` (atomically; atomic=False: `out` is already a
+    temporary path of the caller's). Returns counts."""
     if not images:
         raise ImageError(f"no photos left for the {split} split")
     # Consecutive pairs share a photo, so each worker decodes each photo about once.
     tasks = [(i, str(images[i * len(images) // num_pairs]), seed) for i in range(num_pairs)]
     init = (features, num_keypoints, cfg.to_dict(), superpoint_weights)
     skipped_images, written = set(), 0
-    with atomic_output(out) as tmp, h5py.File(tmp, "w") as f:
+    with (atomic_output(out) if atomic else contextlib.nullcontext(out)) as tmp, h5py.File(tmp, "w") as f:
         f.attrs.update(schema_version=SCHEMA_VERSION, features=features, num_keypoints=num_keypoints,
                        sampler=json.dumps(cfg.to_dict()), seed=seed, split=split)
         pairs = f.create_group("pairs")
@@ -187,6 +189,8 @@ def prepare_homography(image_dirs, out, num_pairs, num_keypoints=512, features="
     counts = list(_run(_texture, [str(p) for p in images], init, workers, chunksize=1))
     unreadable = [str(p) for p, c in zip(images, counts) if c < 0]
     usable = [p for p, c in zip(images, counts) if c >= min_texture]
+    if len(unreadable) == len(images):
+        raise ImageError(f"none of the {len(images)} images is readable (e.g. {unreadable[0]})")
     if not usable:
         raise ImageError(f"none of the {len(images)} images has enough texture (>= {min_texture} SIFT keypoints at 640 px)")
     train, val = split_by_source(usable, val_fraction, split_seed)
@@ -197,10 +201,13 @@ def prepare_homography(image_dirs, out, num_pairs, num_keypoints=512, features="
                                     workers, store_images, "val", superpoint_weights, progress)
         return report
     n_val = int(round(num_pairs * val_fraction)) if val else 0
-    report["train"] = write_pairs(out, train, num_pairs - n_val, num_keypoints, features, cfg, seed,
-                                  workers, store_images, "train", superpoint_weights, progress)
-    if val:
-        # A different seed stream: val pairs never repeat a train draw.
-        report["val"] = write_pairs(val_out, val, max(n_val, 1), num_keypoints, features, cfg, seed + 1_000_003,
-                                    workers, store_images, "val", superpoint_weights, progress)
+    with contextlib.ExitStack() as stack:  # both files or neither: an interrupted run leaves no train file alone
+        tmp_out = stack.enter_context(atomic_output(out))
+        tmp_val = stack.enter_context(atomic_output(val_out)) if val else None
+        report["train"] = write_pairs(tmp_out, train, num_pairs - n_val, num_keypoints, features, cfg, seed,
+                                      workers, store_images, "train", superpoint_weights, progress, atomic=False)
+        if val:
+            # A different seed stream: val pairs never repeat a train draw.
+            report["val"] = write_pairs(tmp_val, val, max(n_val, 1), num_keypoints, features, cfg, seed + 1_000_003,
+                                        workers, store_images, "val", superpoint_weights, progress, atomic=False)
     return report

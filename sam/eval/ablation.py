@@ -170,6 +170,10 @@ def run_ablation(config=None, train_data=None, val_data=None, out="runs/ablation
             raise FileNotFoundError(f"{label} pairs not found: {p}")
     if Path(train_data).resolve() == Path(val_data).resolve():
         raise ValueError("--data and --val are the same file: evaluate on held-out pairs")
+    from ..data.pairs import open_pairs
+
+    for p in (train_data, val_data):  # truncated or foreign files fail here, before any variant folder is made
+        open_pairs(p).close()
     acfg = config if isinstance(config, dict) else load_ablation_config(config)
     acfg = copy.deepcopy(acfg)
     if budget_steps is not None:

@@ -12,6 +12,7 @@ downloaded.
 from __future__ import annotations
 
 import hashlib
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -120,7 +121,9 @@ def load_superpoint_state(path) -> dict:
     if not path.is_file():
         raise FileNotFoundError(f"SuperPoint weights not found: {path}")
     try:
-        state = torch.load(str(path), map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch warns about foreign pickle protocols before refusing them
+            warnings.simplefilter("ignore")
+            state = torch.load(str(path), map_location="cpu", weights_only=True)
     except Exception as e:  # unpickling, zip and weights_only refusals all land here
         raise ValueError(f"{path} is not a readable PyTorch state dict ({e.__class__.__name__}); "
                          "expected MagicLeap's superpoint_v1.pth") from e

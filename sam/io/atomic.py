@@ -1,4 +1,8 @@
-"""Atomic file writes: a crash leaves the previous file or nothing, never half a file."""
+"""Atomic file writes: a crash leaves the previous file or nothing, never half a file.
+
+A process killed with SIGKILL cannot remove its temporary file (`.NAME.tmp-PID` next to NAME); the next
+atomic write of NAME deletes such leftovers of processes that no longer run.
+"""
 from __future__ import annotations
 
 import contextlib
@@ -11,11 +15,38 @@ def temporary_path(path) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True
+    return True
+
+
+def remove_stale_temporaries(path) -> list[Path]:
+    """Delete `.NAME.tmp-PID` files next to `path` whose process is gone; returns what was removed."""
+    path = Path(path)
+    prefix = f".{path.name}.tmp-"
+    removed = []
+    if not path.parent.is_dir():
+        return removed
+    for p in path.parent.glob(prefix + "*"):
+        pid = p.name[len(prefix):]
+        if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+            with contextlib.suppress(OSError):
+                p.unlink()
+                removed.append(p)
+    return removed
+
+
 @contextlib.contextmanager
 def atomic_output(path):
     """Yield a temporary path next to `path`; rename it over `path` only when the block succeeds."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(path)
     tmp = temporary_path(path)
     try:
         yield tmp

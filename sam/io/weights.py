@@ -31,9 +31,13 @@ def read_weights(path) -> tuple[dict, dict]:
     if not path.is_file():
         raise FileNotFoundError(f"weights not found: {path}")
     with open(path, "rb") as f:
-        head = f.read(16)
-    if head[:2] == b"\x80\x02" or head[:2] == b"PK" or head[:1] == b"\x80":
-        raise ValueError(f"{path} is a pickle/torch checkpoint: only safetensors weights are loaded")
+        head = f.read(9)
+    # safetensors: 8-byte little-endian header length, then the JSON header
+    n = int.from_bytes(head[:8], "little") if len(head) == 9 else 0
+    if not (head[8:9] == b"{" and 0 < n <= path.stat().st_size - 8):
+        if head[:2] == b"PK" or (head[:1] == b"\x80" and head[1:2] in (b"\x02", b"\x03", b"\x04", b"\x05")):
+            raise ValueError(f"{path} is a pickle/torch checkpoint: only safetensors weights are loaded")
+        raise ValueError(f"corrupt or unreadable safetensors file: {path}")
     try:
         with safe_open(str(path), framework="pt") as f:
             meta = f.metadata() or {}
@@ -50,10 +54,27 @@ def load_model(path=None, device="cpu", **overrides):
     `overrides` change inference-only keys such as match_threshold or sinkhorn_iterations."""
     from ..model import SAM
 
-    state, meta = read_weights(path or DEFAULT_WEIGHTS)
-    conf = json.loads(meta["config"])
+    path = path or DEFAULT_WEIGHTS
+    state, meta = read_weights(path)
+    try:
+        conf = json.loads(meta["config"])
+    except ValueError as e:
+        raise ValueError(f"{path}: the model config in its metadata is not valid JSON") from e
+    if not isinstance(conf, dict):
+        raise ValueError(f"{path}: the model config in its metadata is not a JSON object")
     conf.update({k: v for k, v in overrides.items() if v is not None})
-    model = SAM(conf)
+    try:
+        model = SAM(conf)
+    except Exception as e:  # unknown keys, impossible sizes (num_heads 0...): another model's file
+        raise ValueError(f"{path} holds no usable SAM config: {str(e).splitlines()[0]}") from e
+    expected = model.state_dict()
+    missing = [k for k in expected if k not in state]
+    unexpected = [k for k in state if k not in expected]
+    reshaped = [k for k in expected if k in state and state[k].shape != expected[k].shape]
+    if missing or unexpected or reshaped:
+        example = (missing or unexpected or reshaped)[0]
+        raise ValueError(f"weights in {path} do not fit their config: {len(missing)} tensors missing, "
+                         f"{len(unexpected)} unexpected, {len(reshaped)} of another shape (e.g. '{example}')")
     try:
         model.load_state_dict(state)
     except RuntimeError as e:

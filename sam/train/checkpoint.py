@@ -2,6 +2,8 @@
 `weights_only=True` (no code runs from a checkpoint)."""
 from __future__ import annotations
 
+import pickle
+import warnings
 from pathlib import Path
 
 import torch
@@ -30,6 +32,11 @@ def load_checkpoint(path) -> dict:
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch warns about foreign pickle protocols before refusing them
+            warnings.simplefilter("ignore")
+            return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:
-        raise ValueError(f"unreadable checkpoint {path}: {str(e).splitlines()[0]}") from e
+        reason = str(e).splitlines()[0] if str(e).strip() else e.__class__.__name__
+        if "weights_only" in str(e) or isinstance(e, pickle.UnpicklingError):  # torch's advice would be to unpickle it
+            reason = "it holds Python objects besides tensors, and checkpoints are only loaded with weights_only=True"
+        raise ValueError(f"unreadable checkpoint {path}: {reason}") from e
