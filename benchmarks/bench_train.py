@@ -1,0 +1,70 @@
+"""Training throughput (pairs/s) at 512 keypoints for the paper config and the CPU recipe.
+
+    python benchmarks/bench_train.py [--steps 4] [--batch-size 8] [--keypoints 512] [--threads N]
+
+Random keypoints and descriptors with ground truth from a known permutation (the data values do not
+change the cost); one optimizer step = forward + loss + backward + AdamW, as in `samcli train`.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import torch
+
+from sam import SAM
+from sam.config import load_config
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def batch(B, K, dim, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    size = torch.tensor([[640.0, 480.0]] * B)
+    img = lambda: {"keypoints": torch.rand(B, K, 2, generator=g) * 400, "descriptors": torch.randn(B, K, dim, generator=g),
+                   "scores": torch.rand(B, K, generator=g), "image_size": size}
+    gt0 = torch.stack([torch.randperm(K, generator=g) for _ in range(B)])
+    gt0[:, K // 2:] = -1
+    gt1 = torch.full((B, K), -1, dtype=torch.long)
+    for b in range(B):
+        pos = gt0[b] >= 0
+        gt1[b, gt0[b, pos]] = torch.nonzero(pos).squeeze(1)
+    return {"image0": img(), "image1": img()}, {"gt_matches0": gt0, "gt_matches1": gt1}
+
+
+def pairs_per_second(conf: dict, steps: int, B: int, K: int) -> float:
+    model = SAM(conf).train()
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    data, gt = batch(B, K, conf["input_dim"])
+    times = []
+    for i in range(steps + 1):  # the first step warms up allocators
+        t = time.perf_counter()
+        loss = model.loss(model(data), gt)["total"].mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        times.append(time.perf_counter() - t)
+    return B / (sorted(times[1:])[len(times[1:]) // 2])
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=4)
+    ap.add_argument("--batch-size", type=int, default=8)
+    ap.add_argument("--keypoints", type=int, default=512)
+    ap.add_argument("--threads", type=int, default=None)
+    a = ap.parse_args()
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    recipes = {"paper (configs/homography.yaml)": load_config(ROOT / "configs/homography.yaml")["model"],
+               "CPU recipe (configs/cpu.yaml)": load_config(ROOT / "configs/cpu.yaml")["model"]}
+    print(f"| recipe | params | pairs/s (batch {a.batch_size}, {a.keypoints} keypoints, {torch.get_num_threads()} threads) |")
+    print("|---|---|---|")
+    for name, conf in recipes.items():
+        n = sum(p.numel() for p in SAM(conf).parameters())
+        print(f"| {name} | {n / 1e6:.2f}M | {pairs_per_second(conf, a.steps, a.batch_size, a.keypoints):.2f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
