@@ -22,7 +22,7 @@ def _int_list(text: str, what: str) -> list[int]:
 @user_errors
 def bench(
     keypoints: str = typer.Option("512,1024,2048,4096", "--keypoints", "-k", help="Keypoint counts per image, comma-separated."),
-    matchers: str = typer.Option("sam,superglue", "--matchers", help="sam and/or superglue (the in-project reference)."),
+    matchers: str = typer.Option("sam,superglue", "--matchers", help="Comma-separated: sam, superglue (the in-project reference), sam_ref (SAM on its reference code path)."),
     repeats: int = typer.Option(5, "--repeats", "-r", min=1, help="Timed forward passes per size (median reported)."),
     warmup: int = typer.Option(1, "--warmup", min=0, help="Untimed passes first."),
     threads: Optional[int] = typer.Option(None, "--threads", min=1, help="torch threads (default: torch's, all cores)."),

@@ -28,16 +28,17 @@ from pathlib import Path
 import torch
 
 KEYPOINTS = (512, 1024, 2048, 4096)
-MATCHERS = ("sam", "superglue")
+MATCHERS = ("sam", "superglue", "sam_ref")  # sam_ref: SAM with the reference (training) code path
 RESULT_TAG = "SAM_BENCH_RESULT "
 ASSETS = Path(__file__).resolve().parents[2] / "assets"
 
 
 # ----------------------------------------------------------------------------------------- inputs
 def structured_pair(num_keypoints: int, input_dim: int, batch: int = 1, seed: int = 0, inliers: float = 0.7,
-                    noise: float = 0.1, size=(640.0, 480.0)) -> dict:
+                    noise: float = 0.3, size=(640.0, 480.0)) -> dict:
     """Model input where image 1 is a permuted noisy copy of image 0 for a fraction `inliers` of the
-    points (the rest random), so that matches exist. Descriptors unit-norm, scores uniform."""
+    points (the rest random), so that matches exist. Descriptors unit-norm (noise of norm ~`noise`
+    before renormalising), keypoints moved by ~1 px, scores uniform."""
     g = torch.Generator().manual_seed(seed)
     B, n = batch, num_keypoints
     wh = torch.tensor(size)
@@ -49,19 +50,21 @@ def structured_pair(num_keypoints: int, input_dim: int, batch: int = 1, seed: in
     for b in range(B):
         src, dst = torch.randperm(n, generator=g)[:n_in], torch.randperm(n, generator=g)[:n_in]
         k1[b, dst] = k0[b, src] + torch.randn(n_in, 2, generator=g)
-        d1[b, dst] = torch.nn.functional.normalize(d0[b, src] + noise * torch.randn(n_in, input_dim, generator=g), dim=-1)
+        d1[b, dst] = torch.nn.functional.normalize(d0[b, src] + noise * torch.randn(n_in, input_dim, generator=g) / input_dim ** 0.5,
+                                                  dim=-1)
     sizes = wh[None].expand(B, 2).clone()
     return {"image0": {"keypoints": k0, "descriptors": d0, "scores": torch.rand(B, n, generator=g), "image_size": sizes},
             "image1": {"keypoints": k1, "descriptors": d1, "scores": torch.rand(B, n, generator=g), "image_size": sizes}}
 
 
 def build_matcher(name: str, seed: int = 0):
-    """The paper-config SAM or the SuperGlue-style reference, random weights, eval mode."""
+    """The paper-config SAM (sam_ref: with fast_inference off and log-space Sinkhorn, i.e. the code
+    path training uses) or the SuperGlue-style reference; random weights, eval mode."""
     torch.manual_seed(seed)
-    if name == "sam":
+    if name in ("sam", "sam_ref"):
         from ..model import SAM
 
-        return SAM().eval()
+        return SAM().eval() if name == "sam" else SAM(fast_inference=False, sinkhorn_mode="log").eval()
     if name == "superglue":
         from .superglue_ref import SuperGlueReference
 
@@ -70,22 +73,27 @@ def build_matcher(name: str, seed: int = 0):
 
 
 # ---------------------------------------------------------------------------------- measurements
-def _median_seconds(fn, repeats: int, warmup: int) -> tuple[float, list[float]]:
+def _median_seconds(fn, repeats: int, warmup: int) -> tuple[float, list[float], float]:
+    """(median wall seconds, wall seconds of each repeat, median process CPU seconds). CPU time counts
+    every thread of this process and not the time it waited for a core: on a machine shared with other
+    work, CPU time / threads estimates the wall time the machine would give when free."""
     for _ in range(warmup):
         fn()
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        c, t = time.process_time(), time.perf_counter()
         fn()
         times.append(time.perf_counter() - t)
-    return statistics.median(times), times
+        cpu.append(time.process_time() - c)
+    return statistics.median(times), times, statistics.median(cpu)
 
 
-def gemm_flops_per_second(n: int = 2048, repeats: int = 5) -> float:
-    """Measured fp32 matmul throughput (FLOP/s) with the current thread count."""
+def gemm_flops_per_second(n: int = 2048, repeats: int = 5) -> tuple[float, float]:
+    """Measured fp32 matmul throughput with the current thread count: (FLOP per wall second,
+    FLOP per process CPU second)."""
     a, b = torch.randn(n, n), torch.randn(n, n)
-    med, _ = _median_seconds(lambda: a @ b, repeats, 2)
-    return 2 * n ** 3 / med
+    med, _, cpu = _median_seconds(lambda: a @ b, repeats, 2)
+    return 2 * n ** 3 / med, 2 * n ** 3 / max(cpu, 1e-9)
 
 
 def count_flops(model, data: dict) -> int:
@@ -117,11 +125,11 @@ def measure_matcher(name: str, num_keypoints: int, repeats: int, warmup: int, fl
     data = structured_pair(num_keypoints, model.conf["input_dim"])
     rss_before = _maxrss_bytes()
     with torch.inference_mode():
-        med, times = _median_seconds(lambda: model(data), repeats, warmup)
+        med, times, cpu = _median_seconds(lambda: model(data), repeats, warmup)
         out = model(data)
     rss_after = _maxrss_bytes()
     row = {"matcher": name, "keypoints": num_keypoints, "median_ms": 1000 * med, "min_ms": 1000 * min(times),
-           "repeats": repeats, "matches": int((out["matches0"] >= 0).sum()),
+           "cpu_ms": 1000 * cpu, "repeats": repeats, "matches": int((out["matches0"] >= 0).sum()),
            "peak_rss_mb": rss_after / 2 ** 20, "forward_peak_mb": (rss_after - rss_before) / 2 ** 20}
     if flops:
         row["gflop"] = count_flops(model, data) / 1e9
@@ -135,12 +143,13 @@ def measure_batching(num_keypoints: int = 512, batch: int = 8, repeats: int = 3,
     data = structured_pair(num_keypoints, model.conf["input_dim"], batch=batch)
     singles = [{k: {kk: vv[i:i + 1] for kk, vv in im.items()} for k, im in data.items()} for i in range(batch)]
     with torch.inference_mode():
-        t_batch, _ = _median_seconds(lambda: model(data), repeats, warmup)
-        t_seq, _ = _median_seconds(lambda: [model(s) for s in singles], repeats, warmup)
+        t_batch, _, c_batch = _median_seconds(lambda: model(data), repeats, warmup)
+        t_seq, _, c_seq = _median_seconds(lambda: [model(s) for s in singles], repeats, warmup)
         same = all(torch.equal(model(data)["matches0"][i], model(s)["matches0"][0]) for i, s in enumerate(singles))
     return {"keypoints": num_keypoints, "batch": batch, "batched_ms": 1000 * t_batch, "sequential_ms": 1000 * t_seq,
             "batched_pairs_per_s": batch / t_batch, "sequential_pairs_per_s": batch / t_seq,
-            "throughput_ratio": t_seq / t_batch, "same_matches": bool(same)}
+            "throughput_ratio": t_seq / t_batch, "batched_cpu_ms": 1000 * c_batch, "sequential_cpu_ms": 1000 * c_seq,
+            "cpu_ratio": c_seq / c_batch, "same_matches": bool(same)}
 
 
 def measure_end_to_end(max_keypoints: int = 2048, repeats: int = 3, warmup: int = 1, image0=None, image1=None) -> dict:
@@ -164,15 +173,16 @@ def measure_end_to_end(max_keypoints: int = 2048, repeats: int = 3, warmup: int 
         matcher = Matcher(path, max_keypoints=max_keypoints)
         for _ in range(warmup):
             matcher.match(image0, image1)
-        results, totals = [], []
+        results, totals, cpu = [], [], []
         for _ in range(repeats):
-            t = time.perf_counter()
+            c, t = time.process_time(), time.perf_counter()
             results.append(matcher.match(image0, image1))
             totals.append(time.perf_counter() - t)
+            cpu.append(time.process_time() - c)
     stages = {k: 1000 * statistics.median(r.timings[k] for r in results) for k in results[0].timings}
     last = results[-1]
     return {"images": [image0.name, image1.name], "max_keypoints": max_keypoints, "repeats": repeats,
-            "total_ms": 1000 * statistics.median(totals), "stages_ms": stages,
+            "total_ms": 1000 * statistics.median(totals), "cpu_ms": 1000 * statistics.median(cpu), "stages_ms": stages,
             "keypoints": [int(len(last.keypoints0)), int(len(last.keypoints1))], "matches": int(len(last.pairs)),
             "inliers": int(last.inliers.sum()) if last.inliers is not None else None}
 
@@ -219,7 +229,7 @@ def machine_info() -> dict:
             "python": platform.python_version(), "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
 
 
-def run_bench(keypoints=KEYPOINTS, matchers=MATCHERS, repeats: int = 5, warmup: int = 1, threads: int | None = None,
+def run_bench(keypoints=KEYPOINTS, matchers=("sam", "superglue"), repeats: int = 5, warmup: int = 1, threads: int | None = None,
               batch: int = 8, batch_keypoints: int = 512, e2e_keypoints: int | None = 2048, flops: bool = True,
               progress=None) -> dict:
     """The whole benchmark; `progress(text)` is called before each step. Returns a JSON-able report."""
@@ -235,7 +245,7 @@ def run_bench(keypoints=KEYPOINTS, matchers=MATCHERS, repeats: int = 5, warmup: 
         torch.set_num_threads(int(threads))
     say = progress or (lambda text: None)
     say("fp32 GEMM throughput")
-    gemm = gemm_flops_per_second()
+    gemm, gemm_cpu = gemm_flops_per_second()
     rows = []
     for m in matchers:
         for n in keypoints:
@@ -244,8 +254,10 @@ def run_bench(keypoints=KEYPOINTS, matchers=MATCHERS, repeats: int = 5, warmup: 
                                "warmup": warmup, "flops": flops}, threads)
             if flops:
                 row["gemm_fraction"] = row["gflops_per_s"] * 1e9 / gemm
+                row["gemm_fraction_cpu"] = row["gflop"] / (row["cpu_ms"] / 1000) * 1e9 / gemm_cpu
             rows.append(row)
-    report = {"kind": "bench", "machine": machine_info(), "gemm_gflops_per_s": gemm / 1e9, "rows": rows}
+    report = {"kind": "bench", "machine": machine_info(), "gemm_gflops_per_s": gemm / 1e9,
+              "gemm_gflop_per_cpu_s": gemm_cpu / 1e9, "rows": rows}
     if batch and batch > 1:
         say(f"batched vs sequential: {batch} pairs at {batch_keypoints} keypoints")
         report["batching"] = _run_worker({"kind": "batching", "keypoints": batch_keypoints, "batch": batch,
@@ -263,27 +275,33 @@ def format_report(report: dict) -> str:
     mach = report["machine"]
     lines = [f"Machine: {mach['cpu']}, {mach['cores']} cores, {mach['threads']} torch threads, torch {mach['torch']}; "
              f"load average at start {', '.join(f'{x:.1f}' for x in mach.get('load_average') or [])}.",
-             f"Measured fp32 GEMM (2048^3): {report['gemm_gflops_per_s']:.0f} GFLOP/s.", "",
-             "| matcher | keypoints | median ms | matches | GFLOP | GFLOP/s | of GEMM | peak RSS MB | forward peak MB |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    names = {"sam": "SAM (paper config)", "superglue": "SuperGlue-style ref."}
+             f"Measured fp32 GEMM (2048^3): {report['gemm_gflops_per_s']:.0f} GFLOP/s "
+             f"({report.get('gemm_gflop_per_cpu_s', float('nan')):.0f} GFLOP per CPU second). One pair per call, median of "
+             f"the repeats; CPU ms = process CPU time of a call (all threads); GFLOP = executed matmul/attention FLOPs; "
+             f"of GEMM = achieved FLOP/s over the GEMM's, by wall time and by CPU time.", "",
+             "| matcher | keypoints | median ms | CPU ms | matches | GFLOP | GFLOP/s | of GEMM | of GEMM (CPU) | peak RSS MB | forward peak MB |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    names = {"sam": "SAM (paper config)", "superglue": "SuperGlue-style ref.", "sam_ref": "SAM, reference path"}
     for r in report["rows"]:
-        fl = (f"{r['gflop']:.1f} | {r['gflops_per_s']:.0f} | {100 * r['gemm_fraction']:.0f}%" if "gflop" in r
-              else "- | - | -")
-        lines.append(f"| {names.get(r['matcher'], r['matcher'])} | {r['keypoints']} | {r['median_ms']:.0f} | {r['matches']} | "
+        fl = (f"{r['gflop']:.1f} | {r['gflops_per_s']:.0f} | {100 * r['gemm_fraction']:.0f}% | "
+              f"{100 * r.get('gemm_fraction_cpu', float('nan')):.0f}%" if "gflop" in r else "- | - | - | -")
+        lines.append(f"| {names.get(r['matcher'], r['matcher'])} | {r['keypoints']} | {r['median_ms']:.0f} | "
+                     f"{r.get('cpu_ms', float('nan')):.0f} | {r['matches']} | "
                      f"{fl} | {r['peak_rss_mb']:.0f} | {r['forward_peak_mb']:.0f} |")
     b = report.get("batching")
     if b:
         lines += ["", f"Batched SAM, {b['batch']} pairs at {b['keypoints']} keypoints: {b['batched_ms']:.0f} ms in one call "
                   f"({b['batched_pairs_per_s']:.2f} pairs/s) vs {b['sequential_ms']:.0f} ms for {b['batch']} sequential calls "
-                  f"({b['sequential_pairs_per_s']:.2f} pairs/s): throughput x{b['throughput_ratio']:.2f}"
+                  f"({b['sequential_pairs_per_s']:.2f} pairs/s): throughput x{b['throughput_ratio']:.2f} "
+                  f"(CPU time {b.get('batched_cpu_ms', float('nan')):.0f} vs {b.get('sequential_cpu_ms', float('nan')):.0f} ms: "
+                  f"x{b.get('cpu_ratio', float('nan')):.2f})"
                   f"{'' if b['same_matches'] else ' (MATCHES DIFFER)'}."]
     e = report.get("end_to_end")
     if e:
         stages = ", ".join(f"{k} {v:.0f}" for k, v in e["stages_ms"].items())
         lines += ["", f"End to end per pair ({e['images'][0]} / {e['images'][1]}, RootSIFT up to {e['max_keypoints']} "
                   f"keypoints, got {e['keypoints'][0]}/{e['keypoints'][1]}, {e['matches']} matches, {e['inliers']} inliers): "
-                  f"{e['total_ms']:.0f} ms (ms: {stages})."]
+                  f"{e['total_ms']:.0f} ms, CPU {e.get('cpu_ms', float('nan')):.0f} ms (wall ms per stage: {stages})."]
     return "\n".join(lines)
 
 

@@ -1,0 +1,47 @@
+"""The benchmark's building blocks (the timing goals themselves live in benchmarks/, not in tests)."""
+import torch
+from typer.testing import CliRunner
+
+from sam.eval import bench
+from samcli.main import app
+
+
+def test_structured_pair_has_true_matches():
+    data = bench.structured_pair(50, 16, batch=2, inliers=0.6)
+    d0, d1 = data["image0"]["descriptors"], data["image1"]["descriptors"]
+    assert d0.shape == (2, 50, 16) and data["image0"]["image_size"].shape == (2, 2)
+    best = (d0 @ d1.transpose(1, 2)).amax(2)  # copies have cosine ~0.99, random pairs far less
+    assert ((best > 0.9).sum(1) >= 30).all()
+
+
+def test_measure_matcher_rows_and_flops():
+    rows = {name: bench.measure_matcher(name, 32, repeats=1, warmup=0) for name in ("sam", "superglue")}
+    for name, row in rows.items():
+        assert row["matcher"] == name and row["keypoints"] == 32
+        assert row["median_ms"] > 0 and row["cpu_ms"] > 0 and row["peak_rss_mb"] > 0
+    # The paper-config SAM's 9 layers alone: qkv (C x 3C) and MLP (3C x 2C, 2C x C) per token and image.
+    assert rows["sam"]["gflop"] > 9 * 2 * 32 * 2 * (256 * 768 + 768 * 512 + 512 * 256) / 1e9
+    # SuperGlue's 18 layers x 4 projections of 256x256 per token: a lower bound on its count.
+    assert rows["superglue"]["gflop"] > 2 * 2 * 32 * 18 * 4 * 256 * 256 / 1e9
+    report = {"machine": bench.machine_info(), "gemm_gflops_per_s": 100.0, "gemm_gflop_per_cpu_s": 100.0,
+              "rows": [{**r, "gemm_fraction": 0.5, "gemm_fraction_cpu": 0.5} for r in rows.values()]}
+    text = bench.format_report(report)
+    assert "| SAM (paper config) | 32 |" in text and "| SuperGlue-style ref. | 32 |" in text
+
+
+def test_count_flops_sees_flash_attention():
+    q = torch.randn(1, 2, 64, 16)
+
+    class Attn(torch.nn.Module):
+        def forward(self, data):
+            return torch.nn.functional.scaled_dot_product_attention(q, q, q)
+
+    assert bench.count_flops(Attn(), {}) == 2 * (2 * 2 * 64 * 64 * 16)  # QK^T and AV
+
+
+def test_cli_rejects_bad_options():
+    runner = CliRunner()
+    for args in (["-k", "512,x"], ["-k", "0"], ["--matchers", "lightglue"]):
+        result = runner.invoke(app, ["bench", *args])
+        assert result.exit_code == 1, args
+        assert "Traceback" not in result.output
