@@ -55,6 +55,8 @@ def main(argv=None):
     ap.add_argument("--batch-keypoints", type=int, default=512)
     ap.add_argument("--e2e-keypoints", type=int, default=2048, help="0: skip")
     ap.add_argument("--no-flops", action="store_true")
+    ap.add_argument("--no-sinkhorn", action="store_true", help="skip Sinkhorn alone (log reference vs exp path)")
+    ap.add_argument("--weights", type=Path, default=None, help="time this SAM safetensors instead of random weights")
     ap.add_argument("--out", type=Path, default=None, help="JSON report")
     args = ap.parse_args(argv)
     try:
@@ -62,8 +64,9 @@ def main(argv=None):
         report = run_bench(sizes, [m for m in args.matchers.split(",") if m], repeats=args.repeats, warmup=args.warmup,
                            threads=args.threads, batch=args.batch, batch_keypoints=args.batch_keypoints,
                            e2e_keypoints=args.e2e_keypoints or None, flops=not args.no_flops,
+                           sinkhorn=not args.no_sinkhorn, weights=args.weights,
                            progress=lambda t: print(f"bench: {t}", file=sys.stderr, flush=True))
-    except (ValueError, RuntimeError, OSError) as e:
+    except (ValueError, RuntimeError, OSError, KeyError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     print(format_report(report))

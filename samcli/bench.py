@@ -30,11 +30,13 @@ def bench(
     batch_keypoints: int = typer.Option(512, "--batch-keypoints", min=1),
     e2e_keypoints: int = typer.Option(2048, "--e2e-keypoints", min=0, help="SIFT keypoints for end to end (0: skip)."),
     flops: bool = typer.Option(True, "--flops/--no-flops", help="Count FLOPs (one extra forward per size)."),
+    sinkhorn: bool = typer.Option(True, "--sinkhorn/--no-sinkhorn", help="Sinkhorn alone: log-space reference vs exp path."),
+    weights: Optional[Path] = typer.Option(None, "--weights", help="Time this SAM safetensors instead of the random paper-config SAM."),
     out: Optional[Path] = typer.Option(None, "--out", help="Write the full report as JSON."),
     markdown: Optional[Path] = typer.Option(None, "--markdown", help="Write the tables as Markdown."),
 ):
-    """Median ms, FLOP/s vs this machine's GEMM, peak memory per keypoint count; batched vs sequential;
-    SIFT + SAM end to end. Random weights; each size runs in a fresh subprocess."""
+    """Median ms, FLOP/s vs this machine's GEMM, peak memory per keypoint count; Sinkhorn alone; batched
+    vs sequential; SIFT + SAM end to end. Random weights unless --weights; each size in a fresh subprocess."""
     import json
 
     from sam.eval.bench import format_report, run_bench
@@ -44,6 +46,7 @@ def bench(
     names = [m for m in matchers.replace(" ", "").split(",") if m]
     report = run_bench(sizes, names, repeats=repeats, warmup=warmup, threads=threads, batch=batch,
                        batch_keypoints=batch_keypoints, e2e_keypoints=e2e_keypoints or None, flops=flops,
+                       sinkhorn=sinkhorn, weights=weights,
                        progress=lambda text: err_console.print(f"[dim]bench:[/] {text}", highlight=False))
     text = format_report(report)
     console.print(text, highlight=False, soft_wrap=True)

@@ -162,6 +162,21 @@ def test_exp_sinkhorn_equals_log_sinkhorn(scale):
     assert (out[~valid] < -1e8).all()
 
 
+def test_exp_sinkhorn_wide_score_range_like_a_trained_model():
+    """Scores spanning hundreds (as trained matchers give): most of K lies far below e^-87, where the
+    floor and the spread control take over; still the reference's result."""
+    g = torch.Generator().manual_seed(4)
+    f0, f1 = torch.randn(1, 300, 64, generator=g), torch.randn(1, 280, 64, generator=g)
+    src, dst = torch.randperm(300, generator=g)[:200], torch.randperm(280, generator=g)[:200]
+    f1[0, dst] = f0[0, src] + 0.3 * torch.randn(200, 64, generator=g)
+    scores = 16 * (f0 @ f1.transpose(1, 2)) / 8  # about -75 .. 205, like descriptor dot products x alpha
+    bin_ = torch.tensor(1.0)
+    ref = log_optimal_transport(scores, bin_, 100)
+    out = exp_optimal_transport(scores, bin_, 100)
+    assert (scores - scores.amax(2, keepdim=True) < -87).float().mean() > 0.5
+    assert torch.allclose(out, ref, atol=2e-3, rtol=1e-5), (out - ref).abs().max()
+
+
 @pytest.mark.parametrize("tol", [1e-2, 1e-3])
 def test_early_stopped_sinkhorn_meets_marginals(tol):
     scores = _scores(2, 64, 50, seed=2)

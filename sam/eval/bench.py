@@ -7,8 +7,13 @@ One run measures, on this machine and with the same thread count:
   (torch's FlopCounterMode, flash attention included) and peak memory: each size runs in a fresh
   subprocess and reports its ru_maxrss before and after the forward passes;
 - SAM batched (8 pairs in one call) vs 8 sequential calls at 512 keypoints;
+- the Sinkhorn layer alone, log-space reference vs exp-domain path, on scores with a trained
+  matcher's spread (random-weight models score near 0, where the reference is not in its slow regime);
 - end to end per pair as in match-pairs: image loading, SIFT extraction, SAM matching and RANSAC with
   `sam.matching.Matcher` on a randomly initialised model (input_dim 128) saved to a temp safetensors.
+
+`weights=PATH` times a real SAM safetensors instead of the random paper-config SAM (and uses it end to
+end); the SuperGlue-style reference always has random weights.
 
 Inputs are structured (image 1 = a permuted noisy copy of image 0 plus outliers), 640x480 images.
 """
@@ -57,14 +62,20 @@ def structured_pair(num_keypoints: int, input_dim: int, batch: int = 1, seed: in
             "image1": {"keypoints": k1, "descriptors": d1, "scores": torch.rand(B, n, generator=g), "image_size": sizes}}
 
 
-def build_matcher(name: str, seed: int = 0):
+def build_matcher(name: str, seed: int = 0, weights=None):
     """The paper-config SAM (sam_ref: with fast_inference off and log-space Sinkhorn, i.e. the code
-    path training uses) or the SuperGlue-style reference; random weights, eval mode."""
+    path training uses) or the SuperGlue-style reference; random weights, eval mode. `weights`: a SAM
+    safetensors file to time instead of the random paper-config model (SAM rows only)."""
     torch.manual_seed(seed)
     if name in ("sam", "sam_ref"):
         from ..model import SAM
 
-        return SAM().eval() if name == "sam" else SAM(fast_inference=False, sinkhorn_mode="log").eval()
+        ref = {} if name == "sam" else {"fast_inference": False, "sinkhorn_mode": "log"}
+        if weights:
+            from ..io.weights import load_model
+
+            return load_model(weights, **ref)
+        return SAM(**ref).eval()
     if name == "superglue":
         from .superglue_ref import SuperGlueReference
 
@@ -119,9 +130,9 @@ def _maxrss_bytes() -> int:
     return int(r) * (1 if sys.platform == "darwin" else 1024)
 
 
-def measure_matcher(name: str, num_keypoints: int, repeats: int, warmup: int, flops: bool = True) -> dict:
+def measure_matcher(name: str, num_keypoints: int, repeats: int, warmup: int, flops: bool = True, weights=None) -> dict:
     """One matcher at one size, in this process (call it in a fresh one for a clean peak memory)."""
-    model = build_matcher(name)
+    model = build_matcher(name, weights=weights)
     data = structured_pair(num_keypoints, model.conf["input_dim"])
     rss_before = _maxrss_bytes()
     with torch.inference_mode():
@@ -137,9 +148,9 @@ def measure_matcher(name: str, num_keypoints: int, repeats: int, warmup: int, fl
     return row
 
 
-def measure_batching(num_keypoints: int = 512, batch: int = 8, repeats: int = 3, warmup: int = 1) -> dict:
+def measure_batching(num_keypoints: int = 512, batch: int = 8, repeats: int = 3, warmup: int = 1, weights=None) -> dict:
     """SAM: one call on `batch` pairs vs `batch` sequential single-pair calls (same pairs, same results)."""
-    model = build_matcher("sam")
+    model = build_matcher("sam", weights=weights)
     data = structured_pair(num_keypoints, model.conf["input_dim"], batch=batch)
     singles = [{k: {kk: vv[i:i + 1] for kk, vv in im.items()} for k, im in data.items()} for i in range(batch)]
     with torch.inference_mode():
@@ -152,9 +163,10 @@ def measure_batching(num_keypoints: int = 512, batch: int = 8, repeats: int = 3,
             "cpu_ratio": c_seq / c_batch, "same_matches": bool(same)}
 
 
-def measure_end_to_end(max_keypoints: int = 2048, repeats: int = 3, warmup: int = 1, image0=None, image1=None) -> dict:
+def measure_end_to_end(max_keypoints: int = 2048, repeats: int = 3, warmup: int = 1, image0=None, image1=None,
+                       weights=None) -> dict:
     """Per pair as in match-pairs: load + RootSIFT + SAM (random init, input_dim 128, from a temp
-    safetensors through sam.matching.Matcher) + RANSAC. Median seconds of each stage."""
+    safetensors through sam.matching.Matcher; or `weights`) + RANSAC. Median seconds of each stage."""
     from ..io.weights import save_weights
     from ..matching import Matcher
     from ..model import SAM
@@ -170,7 +182,7 @@ def measure_end_to_end(max_keypoints: int = 2048, repeats: int = 3, warmup: int 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "random_sam.safetensors"
         save_weights(model, path, {"features": "rootsift"})
-        matcher = Matcher(path, max_keypoints=max_keypoints)
+        matcher = Matcher(weights or path, max_keypoints=max_keypoints)
         for _ in range(warmup):
             matcher.match(image0, image1)
         results, totals, cpu = [], [], []
@@ -185,6 +197,37 @@ def measure_end_to_end(max_keypoints: int = 2048, repeats: int = 3, warmup: int 
             "total_ms": 1000 * statistics.median(totals), "cpu_ms": 1000 * statistics.median(cpu), "stages_ms": stages,
             "keypoints": [int(len(last.keypoints0)), int(len(last.keypoints1))], "matches": int(len(last.pairs)),
             "inliers": int(last.inliers.sum()) if last.inliers is not None else None}
+
+
+def wide_scores(num_keypoints: int, seed: int = 0, dim: int = 64, inliers: float = 0.7) -> torch.Tensor:
+    """[1, n, n] scores with a trained matcher's spread (about -75 .. 200: scaled dot products of
+    features, image 1 a noisy permuted copy): most of exp(score - row max) underflows fp32, the regime
+    where the log-space reference's exp() takes its slow path. Random-weight models score near 0."""
+    g = torch.Generator().manual_seed(seed)
+    n = num_keypoints
+    f0, f1 = torch.randn(1, n, dim, generator=g), torch.randn(1, n, dim, generator=g)
+    k = int(n * inliers)
+    src, dst = torch.randperm(n, generator=g)[:k], torch.randperm(n, generator=g)[:k]
+    f1[0, dst] = f0[0, src] + 0.3 * torch.randn(k, dim, generator=g)
+    return 2.0 * (f0 @ f1.transpose(1, 2))
+
+
+def measure_sinkhorn(num_keypoints: int, repeats: int = 3, iterations: int = 100, log_max_keypoints: int = 2048) -> dict:
+    """100 iterations of the log-space reference vs the exp-domain path on `wide_scores`: median ms,
+    CPU ms and the largest |log P| difference (the reference is skipped above log_max_keypoints)."""
+    from ..model.sinkhorn import exp_optimal_transport, log_optimal_transport
+
+    scores, bin_ = wide_scores(num_keypoints), torch.tensor(1.0)
+    row = {"keypoints": num_keypoints, "iterations": iterations,
+           "score_range": [float(scores.min()), float(scores.max())]}
+    with torch.inference_mode():
+        t, _, c = _median_seconds(lambda: exp_optimal_transport(scores, bin_, iterations), repeats, 1)
+        row.update(exp_ms=1000 * t, exp_cpu_ms=1000 * c)
+        if num_keypoints <= log_max_keypoints:
+            t, _, c = _median_seconds(lambda: log_optimal_transport(scores, bin_, iterations), repeats, 0)
+            diff = (exp_optimal_transport(scores, bin_, iterations) - log_optimal_transport(scores, bin_, iterations)).abs()
+            row.update(log_ms=1000 * t, log_cpu_ms=1000 * c, max_abs_diff=float(diff.max()))
+    return row
 
 
 # ------------------------------------------------------------------------------- orchestration
@@ -208,11 +251,14 @@ def _worker(task: dict) -> dict:
         torch.set_num_threads(int(task["threads"]))
     kind = task["kind"]
     if kind == "matcher":
-        return measure_matcher(task["matcher"], task["keypoints"], task["repeats"], task["warmup"], task.get("flops", True))
+        return measure_matcher(task["matcher"], task["keypoints"], task["repeats"], task["warmup"], task.get("flops", True),
+                               task.get("weights"))
     if kind == "batching":
-        return measure_batching(task["keypoints"], task["batch"], task["repeats"], task["warmup"])
+        return measure_batching(task["keypoints"], task["batch"], task["repeats"], task["warmup"], task.get("weights"))
+    if kind == "sinkhorn":
+        return measure_sinkhorn(task["keypoints"], task["repeats"])
     if kind == "e2e":
-        return measure_end_to_end(task["max_keypoints"], task["repeats"], task["warmup"])
+        return measure_end_to_end(task["max_keypoints"], task["repeats"], task["warmup"], weights=task.get("weights"))
     raise ValueError(f"unknown benchmark task {kind!r}")
 
 
@@ -231,8 +277,9 @@ def machine_info() -> dict:
 
 def run_bench(keypoints=KEYPOINTS, matchers=("sam", "superglue"), repeats: int = 5, warmup: int = 1, threads: int | None = None,
               batch: int = 8, batch_keypoints: int = 512, e2e_keypoints: int | None = 2048, flops: bool = True,
-              progress=None) -> dict:
-    """The whole benchmark; `progress(text)` is called before each step. Returns a JSON-able report."""
+              sinkhorn: bool = True, weights=None, progress=None) -> dict:
+    """The whole benchmark; `progress(text)` is called before each step. Returns a JSON-able report.
+    `weights`: time this SAM safetensors instead of the random paper-config SAM."""
     if repeats < 1 or warmup < 0:
         raise ValueError("repeats must be >= 1 and warmup >= 0")
     for n in keypoints:
@@ -241,6 +288,10 @@ def run_bench(keypoints=KEYPOINTS, matchers=("sam", "superglue"), repeats: int =
     for m in matchers:
         if m not in MATCHERS:
             raise ValueError(f"unknown matcher '{m}': choose from {', '.join(MATCHERS)}")
+    if weights:
+        weights = str(Path(weights).resolve())
+        if not Path(weights).is_file():
+            raise FileNotFoundError(f"weights not found: {weights}")
     if threads:
         torch.set_num_threads(int(threads))
     say = progress or (lambda text: None)
@@ -251,21 +302,27 @@ def run_bench(keypoints=KEYPOINTS, matchers=("sam", "superglue"), repeats: int =
         for n in keypoints:
             say(f"{m} at {n} keypoints")
             row = _run_worker({"kind": "matcher", "matcher": m, "keypoints": int(n), "repeats": repeats,
-                               "warmup": warmup, "flops": flops}, threads)
+                               "warmup": warmup, "flops": flops, "weights": weights if m != "superglue" else None},
+                              threads)
             if flops:
                 row["gemm_fraction"] = row["gflops_per_s"] * 1e9 / gemm
                 row["gemm_fraction_cpu"] = row["gflop"] / (row["cpu_ms"] / 1000) * 1e9 / gemm_cpu
             rows.append(row)
     report = {"kind": "bench", "machine": machine_info(), "gemm_gflops_per_s": gemm / 1e9,
-              "gemm_gflop_per_cpu_s": gemm_cpu / 1e9, "rows": rows}
+              "gemm_gflop_per_cpu_s": gemm_cpu / 1e9, "rows": rows, "sam_weights": weights or "random (paper config)"}
+    if sinkhorn:
+        report["sinkhorn"] = []
+        for n in keypoints:
+            say(f"Sinkhorn, log-space reference vs exp-domain, {n} keypoints")
+            report["sinkhorn"].append(_run_worker({"kind": "sinkhorn", "keypoints": int(n), "repeats": repeats}, threads))
     if batch and batch > 1:
         say(f"batched vs sequential: {batch} pairs at {batch_keypoints} keypoints")
         report["batching"] = _run_worker({"kind": "batching", "keypoints": batch_keypoints, "batch": batch,
-                                          "repeats": repeats, "warmup": warmup}, threads)
+                                          "repeats": repeats, "warmup": warmup, "weights": weights}, threads)
     if e2e_keypoints:
         say(f"end to end: SIFT + SAM at {e2e_keypoints} keypoints")
         report["end_to_end"] = _run_worker({"kind": "e2e", "max_keypoints": e2e_keypoints, "repeats": repeats,
-                                            "warmup": warmup}, threads)
+                                            "warmup": warmup, "weights": weights}, threads)
     report["machine"]["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     return report
 
@@ -273,7 +330,8 @@ def run_bench(keypoints=KEYPOINTS, matchers=("sam", "superglue"), repeats: int =
 def format_report(report: dict) -> str:
     """Markdown tables of a `run_bench` report."""
     mach = report["machine"]
-    lines = [f"Machine: {mach['cpu']}, {mach['cores']} cores, {mach['threads']} torch threads, torch {mach['torch']}; "
+    lines = [f"SAM weights: {report.get('sam_weights', 'random (paper config)')}.",
+             f"Machine: {mach['cpu']}, {mach['cores']} cores, {mach['threads']} torch threads, torch {mach['torch']}; "
              f"load average at start {', '.join(f'{x:.1f}' for x in mach.get('load_average') or [])}.",
              f"Measured fp32 GEMM (2048^3): {report['gemm_gflops_per_s']:.0f} GFLOP/s "
              f"({report.get('gemm_gflop_per_cpu_s', float('nan')):.0f} GFLOP per CPU second). One pair per call, median of "
@@ -288,6 +346,15 @@ def format_report(report: dict) -> str:
         lines.append(f"| {names.get(r['matcher'], r['matcher'])} | {r['keypoints']} | {r['median_ms']:.0f} | "
                      f"{r.get('cpu_ms', float('nan')):.0f} | {r['matches']} | "
                      f"{fl} | {r['peak_rss_mb']:.0f} | {r['forward_peak_mb']:.0f} |")
+    sk = report.get("sinkhorn")
+    if sk:
+        lines += ["", "Sinkhorn alone, 100 iterations, scores with a trained matcher's spread "
+                  f"({sk[0]['score_range'][0]:.0f} .. {sk[0]['score_range'][1]:.0f}; random-weight models score near 0):", "",
+                  "| keypoints | log-space reference ms (CPU) | exp-domain ms (CPU) | max abs diff log P |", "|---|---|---|---|"]
+        for r in sk:
+            ref = f"{r['log_ms']:.0f} ({r['log_cpu_ms']:.0f})" if "log_ms" in r else "skipped"
+            diff = f"{r['max_abs_diff']:.1e}" if "max_abs_diff" in r else "-"
+            lines.append(f"| {r['keypoints']} | {ref} | {r['exp_ms']:.0f} ({r['exp_cpu_ms']:.0f}) | {diff} |")
     b = report.get("batching")
     if b:
         lines += ["", f"Batched SAM, {b['batch']} pairs at {b['keypoints']} keypoints: {b['batched_ms']:.0f} ms in one call "

@@ -55,6 +55,9 @@ def shared_cross_attention(q0, k0, v0, q1, k1, v1, mask0=None, mask1=None):
 # (measured on the 2-core development machine, L2 2 MiB per core: ~1.4k x 1.4k tokens at 4 heads).
 SHARED_EXP_MAX_ELEMENTS = 7_000_000
 UNDERFLOW_SUM = 1e-20  # a softmax denominator below this after the shared shift: recompute exactly
+# exp(S - max S) is floored at e^EXP_FLOOR: adds < N' e^-80 / UNDERFLOW_SUM ~ 1e-11 relative to a
+# softmax, and keeps exp() off its underflow slow path (~50x slower on CPU).
+EXP_FLOOR = -80.0
 
 
 def _shared_exp_cross_attention(q0, v0, k1, v1, mask0=None, mask1=None):
@@ -62,10 +65,13 @@ def _shared_exp_cross_attention(q0, v0, k1, v1, mask0=None, mask1=None):
     reference gives them attention over valid keys; padded tokens never reach a valid output).
     Returns None when a valid row or column of E sums below UNDERFLOW_SUM (fp32 would lose it)."""
     sim = torch.matmul(q0 * q0.shape[-1] ** -0.5, k1.transpose(-1, -2))
+    invalid = None
     if mask0 is not None or mask1 is not None:
-        valid = _outer_mask(mask0, mask1, sim)
-        sim.masked_fill_(~valid[:, None], float("-inf"))
-    E = sim.sub_(sim.amax((-2, -1), keepdim=True)).exp_()
+        invalid = ~_outer_mask(mask0, mask1, sim)[:, None]
+        sim.masked_fill_(invalid, float("-inf"))  # out of the max
+    E = sim.sub_(sim.amax((-2, -1), keepdim=True)).clamp_(min=EXP_FLOOR).exp_()
+    if invalid is not None:
+        E.masked_fill_(invalid, 0.0)
     s0, s1 = E.sum(-1), E.sum(-2)  # [B, H, M'], [B, H, N']
     ok0 = s0 if mask0 is None else s0.masked_fill(~mask0[:, None], 1.0)
     ok1 = s1 if mask1 is None else s1.masked_fill(~mask1[:, None], 1.0)

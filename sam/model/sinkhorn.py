@@ -6,10 +6,19 @@ log-sum-exps) for inference, and falls back to the reference when fp32 cannot ho
 """
 from __future__ import annotations
 
+import math
+
 import torch
 
 NEG = -1e9  # "impossible" in log space; finite so that padded rows never produce NaN
-ABSORB = 30.0  # exp path: fold the scalings into the log potentials once |log a| or |log b| exceeds this
+# exp path: exp() arguments are floored at EXP_FLOOR (e^-80 is still a normal fp32 number). Below about
+# -87 CPU exp() takes an underflow slow path (~50x slower) and sums pick up denormals.
+EXP_FLOOR = -80.0
+# A floored entry of K weighs at most e^EXP_FLOOR * max(b) / min(K b) against its row (columns alike);
+# past e^SPREAD the scalings are folded into the potentials and K is recomputed, so floored entries
+# stay below N e^-50 (~1e-18 at N = 4096) of any row or column. After MAX_ABSORB foldings: reference.
+SPREAD = 30.0
+MAX_ABSORB = 10
 
 
 def transport_problem(scores: torch.Tensor, dustbin: torch.Tensor, mask0=None, mask1=None):
@@ -63,53 +72,61 @@ def log_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: in
     return Z
 
 
+def _logsumexp_floored(x: torch.Tensor, dim: int) -> torch.Tensor:
+    """logsumexp with exp arguments floored at EXP_FLOOR below the maximum: each floored term adds
+    at most e^-80 of the largest one, so the result moves by < (terms) e^-80 (relative)."""
+    m = x.amax(dim, keepdim=True)
+    return (x - m).clamp_(min=EXP_FLOOR).exp_().sum(dim).log_() + m.squeeze(dim)
+
+
 def exp_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: int,
                           mask0: torch.Tensor | None = None, mask1: torch.Tensor | None = None,
                           tol: float = 0.0) -> torch.Tensor:
     """Same result as `log_optimal_transport` (same iterates, same stopping rule), for inference.
 
-    Log potentials u, v [B, M+1], [B, N+1] are absorbed into K = exp(C + u + v) and the iterations
-    update scalings a = mu / (K b), b = nu / (K^T a) with two batched matrix-vector products; when a
-    scaling leaves [e^-30, e^30] it is folded back into u, v and K is recomputed (stabilised
-    Sinkhorn). u starts at minus each row's maximum (so K <= 1 and every row and column holds a 1:
-    the dustbin entries); the first row update overwrites u, so the start does not change the iterates.
-    Not for autograd (in-place updates). Falls back to the reference for empty images or non-finite
-    values.
+    The first iteration is the reference's (log space). Its potentials u, v [B, M+1], [B, N+1] are
+    then absorbed into K = exp(C + u + v), the plan after one iteration, and the remaining iterations
+    update scalings a = mu / (K b), b = nu / (K^T a) with two batched matrix-vector products
+    (stabilised Sinkhorn). K's exponents are floored at EXP_FLOOR; every iteration checks that the
+    floored entries cannot matter (see SPREAD) and otherwise folds the scalings into u, v and
+    recomputes K from the exact couplings. The result is C + u + v from the exact couplings.
+    Not for autograd (in-place updates). Falls back to the reference for empty images, zero
+    iterations, non-finite values or more than MAX_ABSORB foldings.
     """
     B, M, N = scores.shape
-    if M == 0 or N == 0 or not torch.isfinite(scores).all():
+    if M == 0 or N == 0 or iters < 1 or not torch.isfinite(scores).all():
         return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
     couplings, log_mu, log_nu, norm, rows, cols = transport_problem(scores, dustbin, mask0, mask1)
     if not (rows[:, :-1].any(1) & cols[:, :-1].any(1)).all():  # a pair with an empty image
         return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
     mu, nu = log_mu.exp(), log_nu.exp()  # 0 where padded
-    u = torch.where(rows, -couplings.amax(2), torch.zeros_like(log_mu))
-    v = torch.zeros_like(log_nu)
-    K = torch.exp(couplings + u[:, :, None])  # 0 where padded
-    a = torch.ones_like(mu)
-    b = torch.ones_like(nu)
+    u = log_mu - _logsumexp_floored(couplings, 2)  # iteration 0 as the reference (v = 0)
+    v = log_nu - _logsumexp_floored(couplings + u[:, :, None], 1)
 
-    def row_update(b):
-        Kb = torch.bmm(K, b[:, :, None])[..., 0]
-        return mu / Kb.masked_fill_(~rows, 1.0)
+    def kernel(u, v):
+        return (couplings + u[:, :, None] + v[:, None, :]).clamp_(min=EXP_FLOOR).exp_()
 
-    def col_update(a):
-        Ka = torch.bmm(a[:, None, :], K)[:, 0]
-        return nu / Ka.masked_fill_(~cols, 1.0)
-
-    for it in range(iters):
-        a = row_update(b)
-        b = col_update(a)
-        if it % 10 == 9:  # every 10 iterations: stopping rule (as the reference), overflow guard, absorption
-            if tol > 0 and (a * torch.bmm(K, b[:, :, None])[..., 0] - mu).abs().sum(1).max() < tol:
-                break
-            la, lb = a.log().masked_fill_(~rows, 0.0), b.log().masked_fill_(~cols, 0.0)
-            if not (torch.isfinite(la).all() and torch.isfinite(lb).all()):
+    K = kernel(u, v)
+    a, b = torch.ones_like(mu), torch.ones_like(nu)
+    absorbed = 0
+    for it in range(1, iters):
+        Kb = torch.bmm(K, b[:, :, None])[..., 0].masked_fill_(~rows, 1.0)
+        a = mu / Kb
+        Ka = torch.bmm(a[:, None, :], K)[:, 0].masked_fill_(~cols, 1.0)
+        b = nu / Ka
+        spread = torch.maximum(b.amax(1) / Kb.amin(1), a.amax(1) / Ka.amin(1)).max().item()
+        if not math.isfinite(spread):
+            return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
+        if tol > 0 and it % 10 == 9 and (a * torch.bmm(K, b[:, :, None])[..., 0] - mu).abs().sum(1).max() < tol:
+            break  # the reference's stopping rule, at the same iterations
+        if spread > math.exp(SPREAD) and it < iters - 1:
+            absorbed += 1
+            if absorbed > MAX_ABSORB:
                 return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
-            if max(la.abs().max().item(), lb.abs().max().item()) > ABSORB and it < iters - 1:
-                u, v = u + la, v + lb
-                K = torch.exp(couplings + u[:, :, None] + v[:, None, :])
-                a, b = torch.ones_like(mu), torch.ones_like(nu)
+            u = u + a.log().masked_fill_(~rows, 0.0)
+            v = v + b.log().masked_fill_(~cols, 0.0)
+            K = kernel(u, v)
+            a, b = torch.ones_like(mu), torch.ones_like(nu)
     la, lb = a.log().masked_fill_(~rows, 0.0), b.log().masked_fill_(~cols, 0.0)
     if not (torch.isfinite(la).all() and torch.isfinite(lb).all()):
         return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
