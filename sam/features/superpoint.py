@@ -12,7 +12,6 @@ downloaded.
 from __future__ import annotations
 
 import hashlib
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +20,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .base import Extractor, Features, to_gray
+from ..io.weights import torch_load_tensors
 
 CELL = 8           # output stride of the encoder
 DESCRIPTOR_DIM = 256
@@ -121,9 +121,7 @@ def load_superpoint_state(path) -> dict:
     if not path.is_file():
         raise FileNotFoundError(f"SuperPoint weights not found: {path}")
     try:
-        with warnings.catch_warnings():  # torch warns about foreign pickle protocols before refusing them
-            warnings.simplefilter("ignore")
-            state = torch.load(str(path), map_location="cpu", weights_only=True)
+        state = torch_load_tensors(path)
     except Exception as e:  # unpickling, zip and weights_only refusals all land here
         raise ValueError(f"{path} is not a readable PyTorch state dict ({e.__class__.__name__}); "
                          "expected MagicLeap's superpoint_v1.pth") from e

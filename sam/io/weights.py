@@ -81,3 +81,13 @@ def load_model(path=None, device="cpu", **overrides):
         raise ValueError(f"weights in {path} do not fit their config: {str(e).splitlines()[0]}") from e
     model.weights_meta = meta
     return model.to(device).eval()
+
+
+def torch_load_tensors(path):
+    """torch.load with weights_only=True (never runs pickled code), without torch's warning about foreign
+    pickle protocols that it prints before refusing them. Raises what torch.load raises."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return torch.load(str(path), map_location="cpu", weights_only=True)

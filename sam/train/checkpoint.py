@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import pickle
-import warnings
 from pathlib import Path
 
 import torch
 
 from ..io.atomic import atomic_output
+from ..io.weights import torch_load_tensors
 
 
 def save_checkpoint(path, model, optimizer, scheduler, step: int, best_f1: float, config: dict) -> None:
@@ -32,9 +32,7 @@ def load_checkpoint(path) -> dict:
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
     try:
-        with warnings.catch_warnings():  # torch warns about foreign pickle protocols before refusing them
-            warnings.simplefilter("ignore")
-            return torch.load(path, map_location="cpu", weights_only=True)
+        return torch_load_tensors(path)
     except Exception as e:
         reason = str(e).splitlines()[0] if str(e).strip() else e.__class__.__name__
         if "weights_only" in str(e) or isinstance(e, pickle.UnpicklingError):  # torch's advice would be to unpickle it
