@@ -398,8 +398,11 @@ def _prepare_cmd(photo_dir, out: Path, num_pairs: int):
 
 def _kill_while_writing(cmd, folder: Path, sig) -> subprocess.CompletedProcess:
     """Start `cmd`, send `sig` once its temporary output file exists, return the finished process."""
+    # A harness may run the tests with SIGTERM blocked, and children inherit the mask: unblock it in the child
+    # so the signal reaches the handler under test (otherwise it stays pending and prepare runs to the end).
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
-                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+                            env={**os.environ, "OMP_NUM_THREADS": "1"},
+                            preexec_fn=lambda: signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGTERM]))
     deadline = time.time() + 240
     while time.time() < deadline and proc.poll() is None:
         tmp = list(folder.glob(".train.h5.tmp-*"))
