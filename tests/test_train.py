@@ -13,6 +13,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
+from sam import SAM
 from sam.config import load_config, parse_override
 from sam.io.weights import load_model
 from samcli.main import app
@@ -49,6 +50,30 @@ def test_run_directory_contents(tiny_pairs, tmp_path):
     # an existing run is not overwritten by accident
     r = CliRunner().invoke(app, ["train", "--config", str(TINY), "--data", str(train), "--out", str(run), "--quiet"])
     assert r.exit_code == 1 and "--resume" in r.output
+
+
+def test_init_weights_starts_from_given_weights(tiny_pairs, tmp_path):
+    """train.init_weights loads a safetensors file or a checkpoint; a model that does not fit is one error line."""
+    train, val = tiny_pairs
+    first = tmp_path / "first"
+    base = ["train", "--config", str(TINY), "--data", str(train), "--quiet", "--set", "train.num_threads=1"]
+    assert CliRunner().invoke(app, base + ["--out", str(first), "--max-steps", "3"]).exit_code == 0
+    start = load_model(first / "model.safetensors").state_dict()
+    fresh = SAM(load_config(TINY)["model"]).state_dict()
+    assert any(not torch.equal(start[k], fresh[k]) for k in start)  # trained weights differ from an init
+    for i, source in enumerate([first / "model.safetensors", first / "checkpoint_last.pt"]):
+        run = tmp_path / f"ft{i}"
+        # lr 0: AdamW changes nothing, so the run's weights are exactly the ones it started from
+        r = CliRunner().invoke(app, base + ["--out", str(run), "--max-steps", "1", "--set", f"train.init_weights={source}",
+                                            "--set", "train.lr=0.0"])
+        assert r.exit_code == 0, r.output
+        got = load_model(run / "model.safetensors").state_dict()
+        assert all(torch.equal(got[k], start[k]) for k in start if "running" not in k and "num_batches" not in k)
+    r = CliRunner().invoke(app, base + ["--out", str(tmp_path / "bad"), "--max-steps", "1",
+                                        "--set", f"train.init_weights={first / 'model.safetensors'}",
+                                        "--set", "model.descriptor_dim=64"])
+    assert r.exit_code == 1 and "does not fit the model" in r.output and "Traceback" not in r.output
+    assert len(r.output.strip().splitlines()) == 1
 
 
 def test_kill_9_then_resume_matches_uninterrupted_run(tiny_pairs, tmp_path):
