@@ -49,6 +49,19 @@ def read_weights(path) -> tuple[dict, dict]:
     return state, meta
 
 
+def state_mismatch(state: dict, model) -> str | None:
+    """None when `state` has exactly `model`'s tensor names and shapes, else what differs, in one line."""
+    expected = model.state_dict()
+    missing = [k for k in expected if k not in state]
+    unexpected = [k for k in state if k not in expected]
+    reshaped = [k for k in expected if k in state and state[k].shape != expected[k].shape]
+    if not (missing or unexpected or reshaped):
+        return None
+    example = (missing or unexpected or reshaped)[0]
+    return (f"{len(missing)} tensors missing, {len(unexpected)} unexpected, {len(reshaped)} of another shape "
+            f"(e.g. '{example}')")
+
+
 def load_model(path=None, device="cpu", **overrides):
     """A SAM model in eval mode from a safetensors file (default: the shipped SIFT weights).
     `overrides` change inference-only keys such as match_threshold or sinkhorn_iterations."""
@@ -67,14 +80,9 @@ def load_model(path=None, device="cpu", **overrides):
         model = SAM(conf)
     except Exception as e:  # unknown keys, impossible sizes (num_heads 0...): another model's file
         raise ValueError(f"{path} holds no usable SAM config: {str(e).splitlines()[0]}") from e
-    expected = model.state_dict()
-    missing = [k for k in expected if k not in state]
-    unexpected = [k for k in state if k not in expected]
-    reshaped = [k for k in expected if k in state and state[k].shape != expected[k].shape]
-    if missing or unexpected or reshaped:
-        example = (missing or unexpected or reshaped)[0]
-        raise ValueError(f"weights in {path} do not fit their config: {len(missing)} tensors missing, "
-                         f"{len(unexpected)} unexpected, {len(reshaped)} of another shape (e.g. '{example}')")
+    mismatch = state_mismatch(state, model)
+    if mismatch:
+        raise ValueError(f"weights in {path} do not fit their config: {mismatch}")
     try:
         model.load_state_dict(state)
     except RuntimeError as e:

@@ -19,7 +19,7 @@ from ..data.pairs import collate, ignore_padding, to_model_input
 from ..eval.homography import pair_match_counts, summarize
 from ..eval.pose import gt_match_counts
 from ..io.atomic import write_text_atomic
-from ..io.weights import read_weights, save_weights
+from ..io.weights import read_weights, save_weights, state_mismatch
 from ..model import SAM
 from . import distributed as dist_utils
 from .checkpoint import load_checkpoint, save_checkpoint
@@ -134,22 +134,15 @@ def plot_curves(metrics: list[dict], path: Path) -> None:
 
 def initial_weights(path, model) -> dict:
     """The state dict of `train.init_weights` (SAM safetensors or a training checkpoint), checked against
-    `model`'s parameter names and shapes so a mismatch is one clear error, not torch's list."""
+    `model`'s tensor names and shapes so that a mismatch is one clear error, not torch's list."""
     path = Path(path)
     if path.suffix == ".pt":
         state = load_checkpoint(path)["model"]
     else:
         state = read_weights(path)[0]
-    want = model.state_dict()
-    missing = sorted(set(want) - set(state))
-    unexpected = sorted(set(state) - set(want))
-    wrong = [k for k in want if k in state and tuple(state[k].shape) != tuple(want[k].shape)]
-    if missing or unexpected or wrong:
-        if wrong:
-            what = f"{wrong[0]} is {tuple(state[wrong[0]].shape)}, the model needs {tuple(want[wrong[0]].shape)}"
-        else:
-            what = f"{len(missing)} tensors missing, {len(unexpected)} unexpected"
-        raise ValueError(f"train.init_weights {path} does not fit the model (check model.*): {what}")
+    mismatch = state_mismatch(state, model)
+    if mismatch:
+        raise ValueError(f"train.init_weights {path} does not fit the model (check model.*): {mismatch}")
     return state
 
 
