@@ -3,8 +3,8 @@
     python benchmarks/compare_cpu_recipes.py --train data/homography/train.h5 --val data/homography/val.h5 \
         [--budget-min 8] [--throughput NAME=PAIRS_PER_S ...] [--out runs/recipes]
 
-Every candidate is `configs/cpu.yaml` with other model sizes (nn_init, alpha = 50 sqrt(C), 512 keypoints,
-batch 8, padding hidden). Each trains for the number of steps its measured training throughput
+Every candidate is `configs/cpu.yaml` with another model size (nn_init, alpha = 50 sqrt(C), 512 keypoints,
+batch 8, lr 5e-4 unless the recipe says otherwise, padding hidden). Each trains for the number of steps its measured training throughput
 (`bench_train.pairs_per_second`, or --throughput) fits into the same wall-clock budget on this machine,
 with a full cosine schedule over those steps, and is then scored with `samcli eval homography` metrics on
 the validation pairs. Training steps are fixed by the budget, so a busy machine changes the wall time but
@@ -30,18 +30,20 @@ from sam.eval.homography import evaluate_homography  # noqa: E402
 from sam.io.atomic import write_text_atomic  # noqa: E402
 from sam.train.loop import Trainer  # noqa: E402
 
-# name -> (model overrides of configs/cpu.yaml, description)
+# name -> (model overrides of configs/cpu.yaml, train overrides, description)
 RECIPES = {
-    "c64_l4": ({"descriptor_dim": 64, "n_layers": 4, "alpha_init": 400.0}, "C=64, 4 layers"),
-    "c128_l4": ({}, "C=128, 4 layers (configs/cpu.yaml)"),
-    "c128_l6": ({"n_layers": 6}, "C=128, 6 layers"),
-    "c256_l9": ({"descriptor_dim": 256, "n_layers": 9, "alpha_init": 800.0}, "C=256, 9 layers (paper size)"),
+    "c64_l4": ({"descriptor_dim": 64, "n_layers": 4, "alpha_init": 400.0}, {}, "C=64, 4 layers"),
+    "c128_l4": ({}, {}, "C=128, 4 layers (configs/cpu.yaml)"),
+    "c128_l6": ({"n_layers": 6}, {}, "C=128, 6 layers"),
+    "c256_l9": ({"descriptor_dim": 256, "n_layers": 9, "alpha_init": 800.0}, {}, "C=256, 9 layers (paper size)"),
+    "c256_l9_lr1e-4": ({"descriptor_dim": 256, "n_layers": 9, "alpha_init": 800.0}, {"lr": 1.0e-4},
+                       "C=256, 9 layers, lr 1e-4 (the paper's)"),
 }
 
 
 def recipe_config(name: str, train: str, steps: int) -> dict:
-    model, _ = RECIPES[name]
-    overrides = [f"model.{k}={v}" for k, v in model.items()] + [
+    model, train_overrides, _ = RECIPES[name]
+    overrides = [f"model.{k}={v}" for k, v in model.items()] + [f"train.{k}={v}" for k, v in train_overrides.items()] + [
         "data.mask_padding=true", f"train.schedule_steps={steps}", f"train.warmup_steps={max(10, steps // 10)}",
         "train.checkpoint_every=25", "train.log_every=10", "train.num_threads=2"]
     cfg = load_config(ROOT / "configs/cpu.yaml", overrides)
@@ -77,7 +79,7 @@ def main():
         Trainer(cfg, rdir, resume=resume, quiet=True, overwrite=not resume).run()
         report = evaluate_homography(a.val, build_matcher("sam", rdir / "model.safetensors"), batch_size=8)
         s = report["summary"]
-        results[name] = {"recipe": name, "description": RECIPES[name][1], "pairs_per_s": pps, "steps": steps,
+        results[name] = {"recipe": name, "description": RECIPES[name][2], "pairs_per_s": pps, "steps": steps,
                          "budget_min": a.budget_min, "params": report["matcher_info"]["params"],
                          "precision": s["precision"], "recall": s["recall"], "f1": s["f1"],
                          "auc@10px": s.get("auc@10px")}

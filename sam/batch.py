@@ -112,13 +112,16 @@ def _list_missing(names: list[str], image_dir: Path, pairs_path) -> None:
 
 # ---------------------------------------------------------------- the job
 def match_pairs(pairs_path, image_dir, features_path, matches_path, matcher=None, *, weights=None,
-                max_keypoints: int = 1024, batch_size: int = 4, resize: int | None = None, threshold: float | None = None,
+                max_keypoints: int = 1024, batch_size: int | None = None, resize: int | None = None,
+                threshold: float | None = None,
                 superpoint_weights: str | None = None, device: str = "cpu", progress: Progress | None = None,
                 commit_interval: float = 30.0, feature_cache: int = 256) -> MatchPairsReport:
     """Features and matches of every pair in `pairs_path` into hloc h5 files, resuming a previous run.
 
     `matcher` (a sam.matching.Matcher) is built from weights / max_keypoints / threshold / superpoint_weights /
-    device when not given. Raises FileNotFoundError / ValueError (one line) for bad input before writing anything.
+    device when not given. `batch_size` pairs per model call, by default 1 on a CPU (one pair already keeps
+    the cores busy, batching only adds padding: README, Performance) and 8 on CUDA. Raises FileNotFoundError /
+    ValueError (one line) for bad input before writing anything.
     """
     from .matching import Matcher
 
@@ -126,6 +129,8 @@ def match_pairs(pairs_path, image_dir, features_path, matches_path, matcher=None
     report = MatchPairsReport()
     progress = progress or (lambda stage, done, total: None)
     image_dir, features_path, matches_path = Path(image_dir), Path(features_path), Path(matches_path)
+    if batch_size is None:
+        batch_size = 1 if str(matcher.device if matcher is not None else device).startswith("cpu") else 8
     if batch_size < 1:
         raise ValueError(f"batch size must be >= 1, not {batch_size}")
     pairs = hloc.read_pairs(pairs_path)

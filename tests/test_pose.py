@@ -205,17 +205,39 @@ def test_eval_pose_cli_with_a_sam_model_and_errors(scene, tmp_path):
         assert code == 1 and msg in out and "Traceback" not in out, out
 
 
+def test_opencv_assertion_in_essential_matrix_is_a_failed_estimate(monkeypatch):
+    """cv2.findEssentialMat raises cv2.error (solvePoly) on some degenerate match sets: a failed estimate
+    (None) that the pose evaluation counts, not a traceback."""
+    import cv2
+
+    import sam.eval.pose as pose
+
+    def raising(*args, **kwargs):
+        raise cv2.error("OpenCV(5.1.0) mathfuncs.cpp:1601: error: (-215:Assertion failed) in function 'solvePoly'")
+
+    rng = np.random.default_rng(0)
+    k0, k1 = rng.uniform(0, 400, (20, 2)), rng.uniform(0, 400, (20, 2))
+    K = np.array([[300.0, 0, 200], [0, 300.0, 200], [0, 0, 1]])
+    monkeypatch.setattr(pose.cv2, "findEssentialMat", raising)
+    assert estimate_relative_pose(k0, k1, K, K) is None
+
+
 @pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped weights weights/sam_sift.safetensors not present")
 def test_shipped_sam_ranks_above_nn_mutual_on_the_synthetic_scene(tmp_path_factory):
-    out = tmp_path_factory.mktemp("rank")
-    make_scene(out, views=7, seed=5, size=(480, 360))
-    pairs, imgs = out / "synthetic" / "pairs_gt.txt", out / "synthetic" / "dense0" / "imgs"
-    summary = {}
-    for m in ("sam", "nn-mutual"):
-        code, msg = _run(["eval", "pose", "--pairs", str(pairs), "--image-dir", str(imgs), "--out", str(out / f"{m}.json"),
-                          "--matcher", m, "--max-keypoints", "512"])
-        assert code == 0, msg
-        summary[m] = json.loads((out / f"{m}.json").read_text())["summary"]
-    mean_auc = {m: np.mean(list(s["auc"].values())) for m, s in summary.items()}
-    assert mean_auc["sam"] > mean_auc["nn-mutual"], summary
-    assert summary["sam"]["precision"] > summary["nn-mutual"]["precision"], summary
+    """Relative pose on three rendered scenes (9 views each, 84 pairs): the shipped model's mean pose AUC
+    and its precision are above NN + mutual's. (One scene of 21 pairs is too few: models a point apart on
+    the homography benchmarks swap places there.)"""
+    mean_auc, precision = {"sam": [], "nn-mutual": []}, {"sam": [], "nn-mutual": []}
+    for seed in (5, 11, 23):
+        out = tmp_path_factory.mktemp(f"rank{seed}")
+        make_scene(out, views=9, seed=seed, size=(480, 360))
+        pairs, imgs = out / "synthetic" / "pairs_gt.txt", out / "synthetic" / "dense0" / "imgs"
+        for m in ("sam", "nn-mutual"):
+            code, msg = _run(["eval", "pose", "--pairs", str(pairs), "--image-dir", str(imgs), "--out", str(out / f"{m}.json"),
+                              "--matcher", m, "--max-keypoints", "512"])
+            assert code == 0, msg
+            summary = json.loads((out / f"{m}.json").read_text())["summary"]
+            mean_auc[m].append(np.mean(list(summary["auc"].values())))
+            precision[m].append(summary["precision"])
+    assert np.mean(mean_auc["sam"]) > np.mean(mean_auc["nn-mutual"]), mean_auc
+    assert all(p_sam > p_nn for p_sam, p_nn in zip(precision["sam"], precision["nn-mutual"])), precision

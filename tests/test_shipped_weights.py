@@ -21,16 +21,16 @@ def test_shipped_weights_load_with_their_config():
 
 
 def test_graf_against_the_nn_baselines():
-    """The shipped CPU model on the same 1024 RootSIFT keypoints as the baselines: more precise than
-    NN-mutual and within 10% of NN+mutual+ratio's correct matches, with a usable homography. (The issue's
-    goal — precision >= 80% with more correct matches than NN-ratio — is not reached yet: see README.)"""
+    """The shipped CPU model on the same 1024 RootSIFT keypoints as the baselines: more correct matches
+    than NN+mutual+ratio(0.8), more precise than NN+mutual, and a usable homography. (The issue's goal
+    also asks precision >= 80 %, which it does not reach yet: see README, Results.)"""
     extractor = build_extractor("rootsift", 1024)
     rows = {name: evaluate_image_pair(ASSETS / "graf1.png", ASSETS / "graf3.png", ASSETS / "H1to3p.xml",
                                       build_matcher(name), extractor)
             for name in ("sam", "nn-mutual", "nn-ratio")}
     sam = rows["sam"]
+    assert sam["correct"] > rows["nn-ratio"]["correct"], rows
     assert sam["precision"] > rows["nn-mutual"]["precision"] + 5, rows
-    assert sam["correct"] >= 0.9 * rows["nn-ratio"]["correct"], rows
     assert sam["corner_error"] < 10.0, rows
 
 

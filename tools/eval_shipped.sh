@@ -9,6 +9,7 @@ for t in 0.1 0.2 0.3 0.5 0.7; do
   samcli eval homography --data data/homography/val.h5 --matcher sam --weights "$W" --match-threshold "$t" \
       --out "runs/eval/val_sam_theta$t.json" | tail -2
 done
+samcli eval homography --data data/homography/val.h5 --matcher nn-ratio --out runs/eval/val_nn-ratio.json | tail -2
 # 2. hard homography pairs of held-out photos (Table 1 layout), same keypoints for every matcher
 for m in nn nn-mutual nn-ratio; do
   samcli eval homography --data data/homography/hard.h5 --matcher "$m" --out "runs/eval/hard_$m.json" | tail -2

@@ -1,8 +1,9 @@
-"""Release a trained model: copy a run's safetensors to the shipped path with the θ chosen on the
-validation split and a description of how it was made in the metadata.
+"""Release a trained model: a run's safetensors (or the uniform average of several runs' weights of one
+architecture, e.g. two stages of one training: --average-with) to the shipped path, with the θ chosen on
+the validation split and a description of how it was made in the metadata.
 
-    python tools/release_weights.py runs/cpu_ft/model.safetensors --out weights/sam_sift.safetensors \
-        --match-threshold 0.2 --threshold-from "val sweep (tools/eval_shipped.sh)" \
+    python tools/release_weights.py runs/cpu_ft/model.safetensors [--average-with runs/stage1/model.safetensors] \
+        --out weights/sam_sift.safetensors --match-threshold 0.2 --threshold-from "val sweep (tools/eval_shipped.sh)" \
         --recipe "configs/cpu.yaml + ..." --data "..."
 """
 from __future__ import annotations
@@ -16,6 +17,7 @@ from sam.io.weights import load_model, read_weights, save_weights
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("weights")
+    ap.add_argument("--average-with", action="append", default=[], help="more weights to average with (same config)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--match-threshold", type=float, required=True)
     ap.add_argument("--threshold-from", required=True, help="how θ was chosen (never on test pairs)")
@@ -24,8 +26,15 @@ def main():
     a = ap.parse_args()
     _, meta = read_weights(a.weights)
     model = load_model(a.weights, match_threshold=a.match_threshold)
+    if a.average_with:
+        states = [model.state_dict()] + [load_model(w).state_dict() for w in a.average_with]
+        # integer buffers (BatchNorm's num_batches_tracked) are kept from the first file
+        model.load_state_dict({k: sum(s[k] for s in states) / len(states) if v.is_floating_point() else v
+                               for k, v in states[0].items()})
     extra = {k: json.loads(v) for k, v in meta.items() if k not in ("format", "config")}
     extra.update(recipe=a.recipe, data=a.data, match_threshold_from=a.threshold_from)
+    if a.average_with:
+        extra["averaged_with"] = a.average_with
     save_weights(model, a.out, extra)
     print(f"{a.out}: step {extra.get('step')}, θ = {a.match_threshold}")
 

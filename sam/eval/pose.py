@@ -117,8 +117,11 @@ def estimate_relative_pose(kpts0, kpts1, K0, K1, threshold_px: float = 1.0, conf
         return None
     f_mean = np.mean([K0[0, 0], K0[1, 1], K1[0, 0], K1[1, 1]])
     p0, p1 = normalise(kpts0, K0), normalise(kpts1, K1)
-    E, mask = cv2.findEssentialMat(p0, p1, np.eye(3), method=RANSAC_METHODS[method], prob=confidence,
-                                   threshold=threshold_px / f_mean)
+    try:
+        E, mask = cv2.findEssentialMat(p0, p1, np.eye(3), method=RANSAC_METHODS[method], prob=confidence,
+                                       threshold=threshold_px / f_mean)
+    except cv2.error:  # OpenCV asserts on some degenerate samples (solvePoly): no model, like E is None
+        return None
     if E is None or mask is None:
         return None
     best, ret = 0, None

@@ -30,6 +30,7 @@ data:
   val: data/homography/val.h5
   max_train_pairs: null
   val_pairs: 200
+  mask_padding: true
   format: pairs
   megadepth:
     root: null
@@ -40,15 +41,16 @@ data:
     superpoint_weights: null
 train:
   seed: 0
+  init_weights: weights/sam_sift.safetensors
   epochs: 3
   max_steps: null
   schedule_steps: 2000
   batch_size: 8
   optimizer: adamw
-  lr: 0.0005
+  lr: 0.0003
   weight_decay: 0.01
   warmup_epochs: 1.0
-  warmup_steps: 150
+  warmup_steps: 50
   schedule: cosine
   min_lr_ratio: 0.05
   grad_clip: 1.0
