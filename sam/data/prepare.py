@@ -12,6 +12,7 @@ import hashlib
 import re
 import json
 import multiprocessing as mp
+import signal
 from dataclasses import replace
 from pathlib import Path
 
@@ -60,6 +61,13 @@ def split_by_source(images: list[Path], val_fraction: float, seed: int):
 _WORKER = {}
 
 
+def _init_pool_worker(*init):
+    # Pool.terminate() stops workers with SIGTERM: a parent that blocks SIGTERM (some job runners do; forked
+    # children inherit the mask) would otherwise leave the pool waiting forever for its workers.
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGTERM])
+    _init_worker(*init)
+
+
 def _init_worker(features, num_keypoints, cfg_dict, superpoint_weights):
     cv2.setNumThreads(1)
     _WORKER["extractor"] = build_extractor(features, num_keypoints, superpoint_weights)
@@ -104,7 +112,7 @@ def _texture(path: str) -> int:
 def _run(fn, tasks, init, workers, chunksize=8):
     """map fn over tasks in `workers` processes (or inline); yields results in order."""
     if workers > 1:
-        with mp.get_context("fork").Pool(workers, initializer=_init_worker, initargs=init) as pool:
+        with mp.get_context("fork").Pool(workers, initializer=_init_pool_worker, initargs=init) as pool:
             yield from pool.imap(fn, tasks, chunksize=chunksize)
     else:
         _init_worker(*init)
