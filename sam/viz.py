@@ -2,6 +2,8 @@
 group view of the paper's Figures 1 and 6 (each keypoint coloured by its group in both images)."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 
@@ -96,14 +98,21 @@ def draw_result(img0, img1, result: MatchResult, groups: bool = True, height: in
     return np.concatenate([pad(top), np.full((6, w, 3), 255, np.uint8), pad(bottom)], 0)
 
 
+def _picture_extension(path) -> str:
+    return Path(path).suffix.lower() or ".png"
+
+
+def can_write_picture(path) -> bool:
+    """Whether OpenCV can encode a picture for this file name (no suffix: PNG)."""
+    return cv2.haveImageWriter("x" + _picture_extension(path))
+
+
 def save_image(path, image: np.ndarray) -> None:
     """Write a picture atomically (format from the extension)."""
-    from pathlib import Path
-
     from .io.atomic import write_bytes_atomic
 
-    ext = Path(path).suffix.lower() or ".png"
-    if not cv2.haveImageWriter("x" + ext):
+    ext = _picture_extension(path)
+    if not can_write_picture(path):
         raise ValueError(f"cannot write a picture as '{ext}': use .png or .jpg")
     ok, buf = cv2.imencode(ext, image)
     if not ok:

@@ -27,17 +27,15 @@ def match(
     """Match two images with SAM; keypoints and matches in original-image pixels."""
     from rich.table import Table
 
-    import cv2
-
     from sam.io.images import decode_image
     from sam.matching import Matcher
-    from sam.viz import draw_result, save_image
+    from sam.viz import can_write_picture, draw_result, save_image
 
     if ransac not in ("homography", "fundamental", "none"):
         raise ValueError(f"--ransac must be homography, fundamental or none, not '{ransac}'")
     if save is not None and save.suffix.lower() not in (".npz", ".json", ".h5"):
         raise ValueError(f"--save must end in .npz, .json or .h5, not '{save.suffix}'")
-    if out is not None and not cv2.haveImageWriter("x" + (out.suffix.lower() or ".png")):
+    if out is not None and not can_write_picture(out):  # before matching, not after
         raise ValueError(f"--out must be a picture (.png, .jpg), not '{out.suffix}'")
     (img0, size0), (img1, size1) = decode_image(image0, grayscale=False), decode_image(image1, grayscale=False)
     matcher = Matcher(weights, max_keypoints, threshold, superpoint_weights=str(superpoint_weights) if superpoint_weights else None)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from sam.io.weights import load_model, read_weights, save_weights
+from sam.io.weights import load_model, save_weights
 
 
 def main():
@@ -24,8 +24,8 @@ def main():
     ap.add_argument("--recipe", required=True)
     ap.add_argument("--data", required=True)
     a = ap.parse_args()
-    _, meta = read_weights(a.weights)
     model = load_model(a.weights, match_threshold=a.match_threshold)
+    meta = model.weights_meta
     if a.average_with:
         states = [model.state_dict()] + [load_model(w).state_dict() for w in a.average_with]
         # integer buffers (BatchNorm's num_batches_tracked) are kept from the first file

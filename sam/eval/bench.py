@@ -176,13 +176,14 @@ def measure_end_to_end(max_keypoints: int = 2048, repeats: int = 3, warmup: int 
     for p in (image0, image1):
         if not p.is_file():
             raise FileNotFoundError(f"benchmark image not found: {p}")
-    torch.manual_seed(0)
-    # nn_init with a sharp score scale: random weights that still match RootSIFT, so RANSAC runs too.
-    model = SAM(input_dim=128, nn_init=True, alpha_init=400.0)
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "random_sam.safetensors"
-        save_weights(model, path, {"features": "rootsift"})
-        matcher = Matcher(weights or path, max_keypoints=max_keypoints)
+        if weights is None:
+            torch.manual_seed(0)
+            # nn_init with a sharp score scale: random weights that still match RootSIFT, so RANSAC runs too.
+            model = SAM(input_dim=128, nn_init=True, alpha_init=400.0)
+            weights = Path(tmp) / "random_sam.safetensors"
+            save_weights(model, weights, {"features": "rootsift"})
+        matcher = Matcher(weights, max_keypoints=max_keypoints)
         for _ in range(warmup):
             matcher.match(image0, image1)
         results, totals, cpu = [], [], []

@@ -131,6 +131,12 @@ def _original_size(header: tuple[int, int] | None, decoded: np.ndarray, factor: 
     return w * factor, h * factor
 
 
+def _refuse_too_large(size: tuple[int, int], path) -> None:
+    w, h = size
+    if w * h > MAX_PIXELS:
+        raise ImageError(f"image too large: {w}x{h} ({w * h / 1e6:.0f} Mpx, limit {MAX_PIXELS / 1e6:.0f} Mpx): {path}")
+
+
 def decode_image(path, grayscale: bool = True, max_pixels: int | None = REDUCE_PIXELS) -> tuple[np.ndarray, tuple[int, int]]:
     """(uint8 image (gray or BGR), original (W, H)). An image over `max_pixels` (by its header) is decoded at
     the smallest of 1/2, 1/4, 1/8 of its size that fits (None: always full size). Raises ImageError for
@@ -142,9 +148,8 @@ def decode_image(path, grayscale: bool = True, max_pixels: int | None = REDUCE_P
         raise ImageError(f"empty file: {path}")
     data = np.fromfile(str(path), dtype=np.uint8)
     header = header_size(data[:1 << 16].tobytes())
-    if header is not None and header[0] * header[1] > MAX_PIXELS:
-        raise ImageError(f"image too large: {header[0]}x{header[1]} ({header[0] * header[1] / 1e6:.0f} Mpx, "
-                         f"limit {MAX_PIXELS / 1e6:.0f} Mpx): {path}")
+    if header is not None:
+        _refuse_too_large(header, path)
     factor = 1
     if header is not None and max_pixels:
         while factor < 8 and header[0] * header[1] / factor**2 > max_pixels:
@@ -160,9 +165,7 @@ def decode_image(path, grayscale: bool = True, max_pixels: int | None = REDUCE_P
     if img is None or img.size == 0:
         raise ImageError(f"not a readable image: {path}{_decoder_reason(messages)}")
     size = _original_size(header, img, factor)
-    if size[0] * size[1] > MAX_PIXELS:  # formats whose header we do not parse
-        raise ImageError(f"image too large: {size[0]}x{size[1]} ({size[0] * size[1] / 1e6:.0f} Mpx, "
-                         f"limit {MAX_PIXELS / 1e6:.0f} Mpx): {path}")
+    _refuse_too_large(size, path)  # formats whose header we do not parse
     return img, size
 
 

@@ -15,6 +15,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .encoding import mlp
+from .sinkhorn import EXP_FLOOR
 
 
 def split_heads(x: torch.Tensor, heads: int) -> torch.Tensor:
@@ -55,9 +56,8 @@ def shared_cross_attention(q0, k0, v0, q1, k1, v1, mask0=None, mask1=None):
 # (measured on the 2-core development machine, L2 2 MiB per core: ~1.4k x 1.4k tokens at 4 heads).
 SHARED_EXP_MAX_ELEMENTS = 7_000_000
 UNDERFLOW_SUM = 1e-20  # a softmax denominator below this after the shared shift: recompute exactly
-# exp(S - max S) is floored at e^EXP_FLOOR: adds < N' e^-80 / UNDERFLOW_SUM ~ 1e-11 relative to a
-# softmax, and keeps exp() off its underflow slow path (~50x slower on CPU).
-EXP_FLOOR = -80.0
+# exp(S - max S) is floored at e^EXP_FLOOR (Sinkhorn's floor): adds < N' e^-80 / UNDERFLOW_SUM ~ 1e-11
+# relative to a softmax, and keeps exp() off its underflow slow path (~50x slower on CPU).
 
 
 def _shared_exp_cross_attention(q0, v0, k1, v1, mask0=None, mask1=None):
