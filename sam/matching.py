@@ -109,19 +109,39 @@ def estimate_geometry(p0: np.ndarray, p1: np.ndarray, method: str, threshold: fl
 
 
 class Matcher:
-    """Extractor + SAM, loaded once. `match(img0, img1)` -> MatchResult."""
+    """Extractor + matcher, loaded once. `match(img0, img1)` -> MatchResult.
+
+    matcher: "sam" (the weights given, default the shipped ones) or any other name of
+    `sam.eval.baselines.MATCHER_NAMES` (pretrained LightGlue / LighterGlue, nearest-neighbour rules), on
+    `features` (default: what the weights or the peer were trained on). Only SAM assigns groups."""
 
     def __init__(self, weights=None, max_keypoints: int = 1024, threshold: float | None = None, features: str | None = None,
-                 device: str = "cpu", superpoint_weights: str | None = None, sinkhorn_iterations: int | None = None):
-        self.weights = Path(weights) if weights else DEFAULT_WEIGHTS
-        self.model = load_model(self.weights, device, match_threshold=threshold, sinkhorn_iterations=sinkhorn_iterations)
-        meta_features = json.loads(self.model.weights_meta.get("features", '"rootsift"'))
-        self.features = features or meta_features
-        self.extractor = build_extractor(self.features, max_keypoints, superpoint_weights)
-        if self.extractor.descriptor_dim != self.model.conf["input_dim"]:
-            raise ValueError(f"{self.features} descriptors are {self.extractor.descriptor_dim}-d but the weights "
-                             f"expect {self.model.conf['input_dim']}-d")
+                 device: str = "cpu", superpoint_weights: str | None = None, sinkhorn_iterations: int | None = None,
+                 matcher: str = "sam", detection_threshold: float | None = None, dtype: str | None = None):
+        from .eval.baselines import build_matcher
+
         self.device = device
+        self.matcher_name = matcher
+        self.model = self.peer = None
+        if matcher == "sam":
+            self.weights = Path(weights) if weights else DEFAULT_WEIGHTS
+            self.model = load_model(self.weights, device, match_threshold=threshold, sinkhorn_iterations=sinkhorn_iterations,
+                                    inference_dtype=dtype)
+            trained_on = json.loads(self.model.weights_meta.get("features", '"rootsift"'))
+            input_dim = self.model.conf["input_dim"]
+        else:
+            if weights is not None:
+                raise ValueError(f"--weights is for --matcher sam, not '{matcher}'")
+            self.weights = None
+            self.peer = build_matcher(matcher, None, device, threshold)
+            trained_on, input_dim = self.peer.features, self.peer.input_dim
+        self.features = features or trained_on or "rootsift"
+        if matcher == "sam" and self.features != trained_on:
+            raise ValueError(f"the weights {self.weights.name} were trained on {trained_on} features, not {self.features}")
+        self.extractor = build_extractor(self.features, max_keypoints, superpoint_weights, detection_threshold)
+        if input_dim is not None and self.extractor.descriptor_dim != input_dim:
+            raise ValueError(f"{self.features} descriptors are {self.extractor.descriptor_dim}-d but matcher '{matcher}' "
+                             f"expects {input_dim}-d")
 
     def extract(self, image: np.ndarray, resize: int | None = None, notices: list | None = None,
                 original_size: tuple[int, int] | None = None) -> Features:
@@ -150,7 +170,12 @@ class Matcher:
                     "scores": torch.from_numpy(f.scores)[None].float().to(self.device),
                     "image_size": torch.tensor([f.image_size], dtype=torch.float32, device=self.device)}
 
-        out = self.model({"image0": pack(f0), "image1": pack(f1)})
+        data = {"image0": pack(f0), "image1": pack(f1)}
+        if self.model is None:  # a peer or an NN rule: no groups
+            out = self.peer(data)
+            return {"matches0": out["matches0"][0].cpu().numpy(), "matching_scores0": out["matching_scores0"][0].cpu().numpy(),
+                    "groups0": np.zeros(len(f0), np.int64), "groups1": np.zeros(len(f1), np.int64)}
+        out = self.model(data)
         return {k: out[k][0].cpu().numpy() for k in ("matches0", "matching_scores0", "groups0", "groups1")}
 
     def match(self, image0, image1, resize: int | None = None, ransac: str = "homography",

@@ -8,7 +8,7 @@ import typer
 
 from .common import console, err_console, progress_bar, user_errors
 
-MATCHER_HELP = "sam | sam-nogroup | nn | nn-mutual | nn-ratio"
+MATCHER_HELP = "sam | sam-nogroup | nn | nn-mutual | nn-ratio | lightglue | lightglue-full | xfeat-lighterglue"
 
 
 def _fmt(v, digits=2) -> str:
@@ -100,7 +100,7 @@ def hpatches(
     root: Path = typer.Option(..., "--root", help="HPatches sequences folder (i_*/ and v_*/ with 1..6.ppm, H_1_2..H_1_6)."),
     matcher: str = typer.Option("sam", "--matcher", help=MATCHER_HELP),
     weights: Optional[Path] = typer.Option(None, "--weights", help="SAM safetensors (sam: default shipped weights; sam-nogroup: required)."),
-    features: Optional[str] = typer.Option(None, "--features", help="rootsift | sift | superpoint (default: the weights' features, else rootsift)."),
+    features: Optional[str] = typer.Option(None, "--features", help="rootsift | sift | aliked | xfeat | superpoint (default: the matcher's features, else rootsift)."),
     max_keypoints: int = typer.Option(1024, "--max-keypoints", min=1),
     resize: Optional[int] = typer.Option(None, "--resize", min=16, help="Extract at this long side (keypoints mapped back)."),
     out: Path = typer.Option(..., "--out", help="JSON report."),
@@ -210,7 +210,7 @@ def pair(
     matcher: List[str] = typer.Option(["sam", "nn-mutual", "nn-ratio"], "--matcher", help=MATCHER_HELP + " (repeatable)"),
     weights: Optional[Path] = typer.Option(None, "--weights", help="SAM safetensors (default: the shipped weights)."),
     max_keypoints: int = typer.Option(1024, "--max-keypoints", min=1),
-    features: str = typer.Option("rootsift", "--features"),
+    features: str = typer.Option("rootsift", "--features", help="rootsift | sift | aliked | xfeat | superpoint (the same keypoints for every matcher)."),
     resize: Optional[int] = typer.Option(None, "--resize", min=16),
     threshold: float = typer.Option(3.0, "--threshold", min=0.0, help="Correct-match threshold (px)."),
     out: Optional[Path] = typer.Option(None, "--out", help="JSON report."),

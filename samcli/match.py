@@ -23,8 +23,12 @@ def match(
     save: Optional[Path] = typer.Option(None, "--save", help="Write matches to .npz, .json or .h5."),
     groups: bool = typer.Option(True, "--groups/--no-groups", help="Add the group view below the matches."),
     superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights"),
+    matcher_name: str = typer.Option("sam", "--matcher", help="sam | lightglue | lightglue-full | xfeat-lighterglue | nn | nn-mutual | nn-ratio"),
+    features: Optional[str] = typer.Option(None, "--features", help="rootsift | sift | aliked | xfeat | superpoint (default: what the matcher was trained on)."),
+    detection_threshold: Optional[float] = typer.Option(None, "--detection-threshold", min=0.0, help="Score threshold of the learned detectors."),
+    dtype: Optional[str] = typer.Option(None, "--dtype", help="SAM's network dtype: auto (default) | float32 (the reference) | bfloat16."),
 ):
-    """Match two images with SAM; keypoints and matches in original-image pixels."""
+    """Match two images (SAM by default, or a pretrained peer); keypoints and matches in original-image pixels."""
     from rich.table import Table
 
     from sam.io.images import decode_image
@@ -38,12 +42,13 @@ def match(
     if out is not None and not can_write_picture(out):  # before matching, not after
         raise ValueError(f"--out must be a picture (.png, .jpg), not '{out.suffix}'")
     (img0, size0), (img1, size1) = decode_image(image0, grayscale=False), decode_image(image1, grayscale=False)
-    matcher = Matcher(weights, max_keypoints, threshold, superpoint_weights=str(superpoint_weights) if superpoint_weights else None)
+    matcher = Matcher(weights, max_keypoints, threshold, features, superpoint_weights=str(superpoint_weights) if superpoint_weights else None,
+                      matcher=matcher_name, detection_threshold=detection_threshold, dtype=dtype)
     result = matcher.match(img0, img1, resize, ransac, ransac_threshold, original_sizes=(size0, size1))
     for notice in result.notices:
         err_console.print(f"[yellow]notice:[/] {notice}")
     s = result.summary()
-    table = Table(title=f"{image0.name} ↔ {image1.name}", show_header=False)
+    table = Table(title=f"{image0.name} ↔ {image1.name} · {matcher_name} on {matcher.features}", show_header=False)
     table.add_row("keypoints", f"{s['keypoints0']} / {s['keypoints1']}")
     table.add_row("matches", str(s["matches"]))
     if s["inliers"] is not None:
@@ -52,7 +57,7 @@ def match(
         table.add_row(f"time {stage}", f"{ms:.0f} ms")
     console.print(table)
     if out:
-        save_image(out, draw_result(img0, img1, result, groups=groups))
+        save_image(out, draw_result(img0, img1, result, groups=groups and matcher.model is not None))
         console.print(f"picture -> {out}")
     if save:
         result.save(save)

@@ -18,7 +18,7 @@ def homography(
     out: Path = typer.Option(..., "--out", help="Output h5 (train split)."),
     num_pairs: int = typer.Option(1000, "--num-pairs", min=1, help="Pairs in total (train + val)."),
     num_keypoints: int = typer.Option(512, "--num-keypoints", min=1),
-    features: str = typer.Option("rootsift", "--features", help="rootsift | sift | superpoint"),
+    features: str = typer.Option("rootsift", "--features", help="rootsift | sift | aliked | xfeat | superpoint"),
     seed: int = typer.Option(0, "--seed"),
     workers: int = typer.Option(1, "--workers", min=1),
     val_fraction: float = typer.Option(0.0, "--val-fraction", min=0.0, max=0.9, help="Photos held out, split by source image."),

@@ -213,21 +213,24 @@ def test_loss_terms_are_the_paper_equations():
 
 
 def test_tiny_model_learns_synthetic_matching(pair_factory):
-    """~200 steps on random keypoints where image1 is a permuted noisy copy: > 90% of true matches."""
-    torch.manual_seed(0)
-    model = SAM(input_dim=32, descriptor_dim=32, n_layers=1, num_heads=2, sinkhorn_iterations=20)
-    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
-    for step in range(200):
-        data, gt0, gt1 = pair_factory(B=8, M=32, seed=1000 + step, noise=0.1)
-        model.train()
-        loss = model.loss(model(data), {"gt_matches0": gt0, "gt_matches1": gt1})["total"].mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    model.eval()
-    data, gt0, _ = pair_factory(B=8, M=32, seed=99, noise=0.1)
-    with torch.no_grad():
-        out = model(data)
-    pos = gt0 >= 0
-    recovered = (out["matches0"][pos] == gt0[pos]).float().mean().item()
-    assert recovered > 0.9, recovered
+    """~200 steps on random keypoints where image1 is a permuted noisy copy: > 90% of true matches on
+    average over three seeds (one 200-step run at lr 1e-2 is chaotic: single seeds land at 82-97%)."""
+    recovered = []
+    for seed in range(3):
+        torch.manual_seed(seed)
+        model = SAM(input_dim=32, descriptor_dim=32, n_layers=1, num_heads=2, sinkhorn_iterations=20)
+        opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+        for step in range(200):
+            data, gt0, gt1 = pair_factory(B=8, M=32, seed=1000 + step, noise=0.1)
+            model.train()
+            loss = model.loss(model(data), {"gt_matches0": gt0, "gt_matches1": gt1})["total"].mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        model.eval()
+        data, gt0, _ = pair_factory(B=8, M=32, seed=99, noise=0.1)
+        with torch.no_grad():
+            out = model(data)
+        pos = gt0 >= 0
+        recovered.append((out["matches0"][pos] == gt0[pos]).float().mean().item())
+    assert sum(recovered) / 3 > 0.9, recovered

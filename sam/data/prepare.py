@@ -19,6 +19,7 @@ from pathlib import Path
 import cv2
 import h5py
 import numpy as np
+import torch
 
 from ..features import build_extractor
 from ..io.atomic import atomic_output
@@ -65,6 +66,7 @@ def _init_pool_worker(*init):
     # Pool.terminate() stops workers with SIGTERM: a parent that blocks SIGTERM (some job runners do; forked
     # children inherit the mask) would otherwise leave the pool waiting forever for its workers.
     signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGTERM])
+    torch.set_num_threads(1)  # one process per core: learned extractors must not oversubscribe them
     _init_worker(*init)
 
 

@@ -1,5 +1,6 @@
 """Matchers under evaluation, all behind one callable: the nearest-neighbour baselines on the same
-descriptors, and SAM (with or without the group-level score). Keypoints, RANSAC and metrics are shared
+descriptors, the pretrained peers (LightGlue on ALIKED, LighterGlue on XFeat; `sam.peers`) and SAM (with
+or without the group-level score). Keypoints, RANSAC and metrics are shared
 by the evaluations, so only the matcher differs between rows of a table.
 
 A matcher takes the model input {"image0": {...}, "image1": {...}} (keypoints [B, M, 2],
@@ -16,7 +17,10 @@ from typing import Callable
 import numpy as np
 import torch
 
-MATCHER_NAMES = ("sam", "sam-nogroup", "nn", "nn-mutual", "nn-ratio")
+MATCHER_NAMES = ("sam", "sam-nogroup", "nn", "nn-mutual", "nn-ratio", "lightglue", "lightglue-full", "xfeat-lighterglue")
+# peer name -> (sam.peers name, adaptive depth and width as the package ships them)
+PEER_MATCHERS = {"lightglue": ("lightglue", True), "lightglue-full": ("lightglue", False),
+                 "xfeat-lighterglue": ("xfeat-lighterglue", True)}
 NN_MATCHERS = {"nn": (False, None), "nn-mutual": (True, None), "nn-ratio": (True, 0.8)}  # (mutual, ratio)
 
 
@@ -108,7 +112,9 @@ def build_matcher(name: str, weights=None, device: str = "cpu", match_threshold:
 
     sam: SAM weights (default: the shipped DEFAULT_WEIGHTS). sam-nogroup: weights trained with
     model.group_score false (required). nn / nn-mutual / nn-ratio (mutual + Lowe ratio `ratio`):
-    no weights."""
+    no weights. lightglue (adaptive, as shipped) / lightglue-full (every layer, no pruning) on ALIKED,
+    xfeat-lighterglue on XFeat: the pretrained weights of the registry wheels (`match_threshold` sets
+    their filter threshold)."""
     from ..io.weights import DEFAULT_WEIGHTS, load_model
 
     if name not in MATCHER_NAMES:
@@ -120,6 +126,17 @@ def build_matcher(name: str, weights=None, device: str = "cpu", match_threshold:
         if name == "nn-ratio":
             r = ratio
         return EvalMatcher(name, nn_matcher(mutual, r), info={"mutual": mutual, "ratio": r})
+    if name in PEER_MATCHERS:
+        from ..peers import PEERS, LightGlueMatcher, load_lightglue
+
+        if weights is not None:
+            raise ValueError(f"matcher '{name}' uses its pretrained weights: --weights is for sam and sam-nogroup")
+        peer, adaptive = PEER_MATCHERS[name]
+        model = load_lightglue(peer, adaptive, match_threshold, device)
+        features = PEERS[peer][4]
+        info = {"peer": peer, "adaptive": adaptive, "filter_threshold": model.conf.filter_threshold,
+                "params": sum(p.numel() for p in model.parameters())}
+        return EvalMatcher(name, LightGlueMatcher(model), model.conf.input_dim, features, info)
     if name == "sam-nogroup" and weights is None:
         raise ValueError("matcher 'sam-nogroup' needs --weights: a model trained with model.group_score=false "
                          "(e.g. the ablation's no_group_score/model.safetensors)")

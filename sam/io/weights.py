@@ -75,6 +75,7 @@ def load_model(path=None, device="cpu", **overrides):
         raise ValueError(f"{path}: the model config in its metadata is not valid JSON") from e
     if not isinstance(conf, dict):
         raise ValueError(f"{path}: the model config in its metadata is not a JSON object")
+    conf.pop("inference_dtype", None)  # a property of the machine, not of the weights: the default (auto) applies
     conf.update({k: v for k, v in overrides.items() if v is not None})
     try:
         model = SAM(conf)

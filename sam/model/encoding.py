@@ -31,15 +31,27 @@ def mlp(dims: list[int], norm: str | None = None, act=nn.GELU) -> nn.Sequential:
 
 
 class _PointBatchNorm(nn.BatchNorm1d):
-    """BatchNorm over points of a [B, M, C] tensor (channels last)."""
+    """BatchNorm over points of a [B, M, C] tensor (channels last). With a mask [B, M] (True = real point)
+    the batch statistics (and the running ones) come from the real points only, so padding is as if absent."""
 
-    def forward(self, x):
+    def _running(self, flat):
+        return nn.functional.batch_norm(flat, self.running_mean, self.running_var, self.weight, self.bias,
+                                        False, 0.0, self.eps)
+
+    def forward(self, x, mask=None):
         shape = x.shape
         flat = x.reshape(-1, shape[-1])
-        if self.training and flat.shape[0] < 2:  # batch statistics need two points: use the running ones
-            return nn.functional.batch_norm(flat, self.running_mean, self.running_var, self.weight, self.bias,
-                                            False, 0.0, self.eps).reshape(shape)
-        return super().forward(flat).reshape(shape)
+        if not self.training:
+            return super().forward(flat).reshape(shape)
+        if mask is None or bool(mask.all()):
+            if flat.shape[0] < 2:  # batch statistics need two points: use the running ones
+                return self._running(flat).reshape(shape)
+            return super().forward(flat).reshape(shape)
+        keep = mask.reshape(-1)
+        out = self._running(flat)  # padded points: finite values that nothing downstream reads
+        if int(keep.sum()) >= 2:
+            out = out.index_put((keep,), super().forward(flat[keep]))
+        return out.reshape(shape)
 
 
 class WavePositionEncoder(nn.Module):
@@ -55,8 +67,10 @@ class WavePositionEncoder(nn.Module):
         self.phase = mlp([3, dim // 2, dim], norm="bn", act=nn.ReLU)
         self.merge = mlp([2 * dim, 4 * dim, dim])
 
-    def forward(self, desc: torch.Tensor, kpts_norm: torch.Tensor, scores: torch.Tensor) -> torch.Tensor:
-        """desc [B, M, C], kpts_norm [B, M, 2], scores [B, M] -> image tokens [B, M, C]."""
+    def forward(self, desc: torch.Tensor, kpts_norm: torch.Tensor, scores: torch.Tensor, mask=None) -> torch.Tensor:
+        """desc [B, M, C], kpts_norm [B, M, 2], scores [B, M], mask [B, M] (optional) -> image tokens [B, M, C]."""
         amp = self.amplitude(desc)
-        theta = self.phase(torch.cat([kpts_norm, scores[..., None]], -1))
+        theta = torch.cat([kpts_norm, scores[..., None]], -1)
+        for layer in self.phase:
+            theta = layer(theta, mask) if isinstance(layer, _PointBatchNorm) else layer(theta)
         return desc + self.merge(torch.cat([amp * torch.cos(theta), amp * torch.sin(theta)], -1))

@@ -5,11 +5,13 @@ image tokens = wave-encoded descriptors -> + k selected group tokens -> L multi-
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
 from torch import nn
 
+from ..precision import DTYPES, autocast_dtype
 from .attention import MultiLevelAttentionLayer
 from .encoding import WavePositionEncoder, normalize_keypoints
 from .grouping import GroupTokenSelection, TokenGrouping
@@ -30,7 +32,8 @@ default_conf = {
     # inference only (eval mode without autograd); training always runs the reference path
     "fast_inference": True,      # flash / shared-exp attention, folded projections (same results)
     "sinkhorn_mode": "exp",      # exp: exp-domain iterations (same iterates) | log: the log-space reference
-    "inference_dtype": "float32",  # float32 | bfloat16 | float16: autocast for the network (meant for CUDA)
+    "inference_dtype": "auto",   # auto (bf16 on AMX/AVX512-BF16 CPUs and CUDA, else fp32) | float32 | bfloat16 | float16
+    "train_sinkhorn_floor": True,  # training: exp() arguments floored at -80 (same gradients; log: the reference)
     "keypoint_norm": 0.7,
     # ablation switches (paper Tables 3-5)
     "group_token": "selection",  # selection | random | learnable
@@ -51,7 +54,7 @@ default_conf = {
 
 
 SINKHORN_MODES = ("exp", "log")
-INFERENCE_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
+INFERENCE_DTYPES = ("auto", *DTYPES)
 
 
 def filter_matches(log_p: torch.Tensor, threshold: float, mask0=None, mask1=None):
@@ -139,7 +142,7 @@ class SAM(nn.Module):
             size = (kpts.amax(1) + 1).clamp(min=1) if M > 0 else kpts.new_ones(B, 2)
         mask = image.get("mask")
         kn = normalize_keypoints(kpts, size, self.conf["keypoint_norm"])
-        f = self.posenc(self.input_proj(desc.to(kpts)), kn, scores)
+        f = self.posenc(self.input_proj(desc.to(kpts)), kn, scores, mask)
         return f, mask
 
     @staticmethod
@@ -159,9 +162,9 @@ class SAM(nn.Module):
         """
         inference = not self.training and not torch.is_grad_enabled()
         fast = inference and self.conf["fast_inference"]
-        dtype = INFERENCE_DTYPES[self.conf["inference_dtype"]] if fast else torch.float32
+        dev = data["image0"]["keypoints"].device.type
+        dtype = autocast_dtype(self.conf["inference_dtype"], dev) if fast else torch.float32
         if dtype != torch.float32:
-            dev = data["image0"]["keypoints"].device.type
             with torch.autocast(dev, dtype=dtype):
                 scores, parts = self._network(data, fast)
         else:
@@ -171,8 +174,13 @@ class SAM(nn.Module):
         if self.training and self.conf["train_sinkhorn_iterations"]:
             iters = self.conf["train_sinkhorn_iterations"]
         tol = 0.0 if self.training else self.conf["sinkhorn_tol"]
-        transport = exp_optimal_transport if fast and self.conf["sinkhorn_mode"] == "exp" else log_optimal_transport
-        log_p = transport(scores.float(), self.dustbin, iters, mask0, mask1, tol)  # fp32 under autocast
+        if fast and self.conf["sinkhorn_mode"] == "exp":
+            transport = exp_optimal_transport
+        else:
+            floored = torch.is_grad_enabled() and self.conf["train_sinkhorn_floor"]
+            transport = functools.partial(log_optimal_transport, floored=floored)
+        with torch.autocast(scores.device.type, enabled=False):  # optimal transport always in fp32
+            log_p = transport(scores.float(), self.dustbin.float(), iters, mask0, mask1, tol)
         m0, m1, s0, s1 = filter_matches(log_p, self.conf["match_threshold"], mask0, mask1)
         return {"matches0": m0, "matches1": m1, "matching_scores0": s0, "matching_scores1": s1,
                 "log_assignment": log_p, **parts}

@@ -21,6 +21,7 @@ from ..eval.pose import gt_match_counts
 from ..io.atomic import write_text_atomic
 from ..io.weights import read_weights, save_weights, state_mismatch
 from ..model import SAM
+from ..precision import autocast_dtype
 from . import distributed as dist_utils
 from .checkpoint import load_checkpoint, save_checkpoint
 
@@ -236,8 +237,8 @@ class Trainer:
         mask_padding = self.cfg["data"].get("mask_padding", False)
         if mask_padding:
             batch = hide_padding(batch)
-        use_bf16 = tc["bf16"] and self.device.type == "cuda"
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=use_bf16):
+        dtype = autocast_dtype(tc["bf16"], self.device.type)  # optimal transport and losses stay fp32
+        with torch.autocast(self.device.type, dtype=dtype, enabled=dtype != torch.float32):
             pred = self.net(to_model_input(batch, mask_padding))
             losses = self.model.loss(pred, batch)
         loss = losses["total"].mean()
@@ -268,6 +269,11 @@ class Trainer:
         self.samples_seen = []
         self.model.train()
         last_val = None
+        if self.val_set is not None and self.start_step == 0 and main:
+            # Step 0 on the curve: a start that training loses (e.g. nn_init's NN quality) shows as a dip.
+            self._log({"step": 0, **validate(self.model, self.val_set, self.cfg["data"]["val_pairs"], tc["batch_size"],
+                                             self.device, self.cfg["data"].get("mask_padding", False))})
+            t_last = time.time()
         for step in range(self.start_step, self.stop_step):
             loss = self.train_step(step)
             done = step + 1
