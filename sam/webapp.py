@@ -33,6 +33,10 @@ EXAMPLES = [[str(ASSETS / "graf1.png"), str(ASSETS / "graf3.png")]]
 RANSAC_METHODS = ("homography", "fundamental", "none")
 RANSAC_DEFAULT_THRESHOLD = {"homography": 3.0, "fundamental": 1.0, "none": 3.0}  # px, as in samcli match
 SAVE_FORMATS = ("npz", "json")
+# label in the page -> sam.matching.Matcher's matcher name; θ applies to SAM, the peers keep their own threshold
+MATCHER_CHOICES = {"SAM": "sam", "LightGlue (pretrained)": "lightglue", "LighterGlue (pretrained, XFeat)": "xfeat-lighterglue",
+                   "Mutual nearest neighbour": "nn-mutual"}
+FEATURE_CHOICES = ("auto", "rootsift", "aliked", "xfeat")  # auto: what the matcher was trained on
 DEFAULT_MAX_KEYPOINTS = 1024
 PICTURE_HEIGHT = 480  # px of each picture (both images scaled to it)
 
@@ -54,18 +58,18 @@ CSS = """
 footer {display: none !important;}
 """
 
-_MATCHERS: dict[tuple[str, int], Matcher] = {}
+_MATCHERS: dict[tuple, Matcher] = {}
 _MATCHERS_LOCK = threading.Lock()
 _RUN_LOCK = threading.Lock()  # the match threshold lives in the cached model's conf
 _OUT_DIR: Path | None = None
 
 
-def get_matcher(weights, max_keypoints: int) -> Matcher:
-    """One Matcher per (weights, max_keypoints), loaded on first use and kept."""
-    key = (str(Path(weights).resolve()), int(max_keypoints))
+def get_matcher(weights, max_keypoints: int, matcher: str = "sam", features: str | None = None) -> Matcher:
+    """One Matcher per (weights, max_keypoints, matcher, features), loaded on first use and kept."""
+    key = (str(Path(weights).resolve()) if matcher == "sam" else None, int(max_keypoints), matcher, features)
     with _MATCHERS_LOCK:
         if key not in _MATCHERS:
-            _MATCHERS[key] = Matcher(key[0], key[1])
+            _MATCHERS[key] = Matcher(key[0], key[1], matcher=matcher, features=features)
         return _MATCHERS[key]
 
 
@@ -104,12 +108,13 @@ def notify(notices: list[str]) -> None:
 def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
               match_threshold: float = default_conf["match_threshold"], ransac: str = "homography",
               ransac_threshold: float = RANSAC_DEFAULT_THRESHOLD["homography"], resize: int = 0,
-              save_format: str = "npz", weights=None):
+              save_format: str = "npz", weights=None, matcher: str = "SAM", features: str = "auto"):
     """Match two image files and draw them.
 
     image0, image1: paths of the uploads. resize: long side in px before extraction (0 = original size;
-    larger than 2000 px (MAX_IMAGE_SIDE) is always downscaled). Returns (matches picture [H, W, 3] RGB,
-    group picture [H, W', 3] RGB, statistics dict, path of the saved matches).
+    larger than 2000 px (MAX_IMAGE_SIDE) is always downscaled). matcher: a label of MATCHER_CHOICES (or its
+    name); features: one of FEATURE_CHOICES. Returns (matches picture [H, W, 3] RGB, group picture
+    [H, W', 3] RGB (None for matchers without groups), statistics dict, path of the saved matches).
     Bad input raises gr.Error (shown in the page); notices become gr.Info / gr.Warning.
     """
     (img0, size0), (img1, size1) = _read(image0, "the first image"), _read(image1, "the second image")
@@ -122,6 +127,12 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     ransac_threshold = RANSAC_DEFAULT_THRESHOLD[ransac] if ransac_threshold is None else float(ransac_threshold)
     max_keypoints = DEFAULT_MAX_KEYPOINTS if max_keypoints is None else int(max_keypoints)
     resize = int(resize or 0)
+    matcher_name = MATCHER_CHOICES.get(matcher or "SAM", matcher)
+    if matcher_name not in MATCHER_CHOICES.values():
+        raise gr.Error(f"matcher must be one of {', '.join(MATCHER_CHOICES)}, not '{matcher}'")
+    features = features or "auto"
+    if features not in FEATURE_CHOICES:
+        raise gr.Error(f"features must be one of {', '.join(FEATURE_CHOICES)}, not '{features}'")
     if not 0.0 <= match_threshold <= 1.0:
         raise gr.Error(f"match threshold θ must be in [0, 1], not {match_threshold}")
     if ransac_threshold <= 0:
@@ -129,9 +140,11 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     if max_keypoints < 1:
         raise gr.Error(f"max keypoints must be at least 1, not {max_keypoints}")
     try:
-        matcher = get_matcher(weights or DEFAULT_WEIGHTS, max_keypoints)
+        matcher = get_matcher(weights or DEFAULT_WEIGHTS, max_keypoints, matcher_name,
+                              None if features == "auto" else features)
         with _RUN_LOCK:
-            matcher.model.conf["match_threshold"] = match_threshold
+            if matcher.model is not None:
+                matcher.model.conf["match_threshold"] = match_threshold
             result = matcher.match(img0, img1, resize if resize >= 16 else None, ransac,
                                    ransac_threshold if ransac != "none" else None, original_sizes=(size0, size1))
     except (ValueError, FileNotFoundError) as e:
@@ -142,7 +155,8 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     notify(notices)
 
     matches_pic = _rgb(draw_matches(img0, img1, result, height=PICTURE_HEIGHT))
-    groups_pic = _rgb(draw_groups(img0, img1, result, height=PICTURE_HEIGHT))
+    has_groups = matcher.model is not None  # only SAM assigns keypoints to groups
+    groups_pic = _rgb(draw_groups(img0, img1, result, height=PICTURE_HEIGHT)) if has_groups else None
     names = [Path(p).stem for p in (image0, image1)]
     out = _out_dir() / uuid.uuid4().hex / f"matches_{names[0]}_{names[1]}.{save_format}"
     result.save(out)
@@ -152,8 +166,11 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     stats["inlier_ratio"] = round(stats["inliers"] / stats["matches"], 3) if stats["inliers"] is not None and stats["matches"] else None
     stats["parameters"] = {"max_keypoints": max_keypoints, "match_threshold": match_threshold, "ransac": ransac,
                            "ransac_threshold": ransac_threshold if ransac != "none" else None,
-                           "resize": resize if resize >= 16 else None, "weights": Path(matcher.weights).name}
-    stats["overlap_group"] = [int((result.groups0 == 0).sum()), int((result.groups1 == 0).sum())]  # keypoints in group 0
+                           "resize": resize if resize >= 16 else None,
+                           "weights": Path(matcher.weights).name if matcher.weights else "pretrained",
+                           "matcher": matcher_name, "features": matcher.features}
+    # keypoints in group 0 (SAM only)
+    stats["overlap_group"] = [int((result.groups0 == 0).sum()), int((result.groups1 == 0).sum())] if has_groups else None
     stats["image_size0"], stats["image_size1"] = list(result.image_size0), list(result.image_size1)
     return matches_pic, groups_pic, stats, str(out)
 
@@ -184,8 +201,11 @@ def headline(stats: dict) -> str:
     if stats["inliers"] is not None:
         ratio = f" ({100 * stats['inlier_ratio']:.0f} %)" if stats["inlier_ratio"] is not None else ""
         line = f"**{stats['inliers']} {stats['ransac']} inliers** of {stats['matches']} matches{ratio}"
-    return (f"{line} · {stats['keypoints0']} / {stats['keypoints1']} keypoints · "
-            f"{stats['overlap_group'][0]} / {stats['overlap_group'][1]} in the overlap group · {total:.2f} s")
+    groups = (f"{stats['overlap_group'][0]} / {stats['overlap_group'][1]} in the overlap group · "
+              if stats.get("overlap_group") else "")
+    p = stats.get("parameters", {})
+    who = f" · {p['matcher']} on {p['features']}" if p.get("matcher") else ""
+    return f"{line} · {stats['keypoints0']} / {stats['keypoints1']} keypoints · {groups}{total:.2f} s{who}"
 
 
 def build_demo(weights=None) -> gr.Blocks:
@@ -197,9 +217,10 @@ def build_demo(weights=None) -> gr.Blocks:
         return gr.update(value=RANSAC_DEFAULT_THRESHOLD[method], interactive=method != "none")
 
     def handler(image0, image1, max_keypoints=DEFAULT_MAX_KEYPOINTS, match_threshold=default_conf["match_threshold"],
-                ransac="homography", ransac_threshold=RANSAC_DEFAULT_THRESHOLD["homography"], resize=0, save_format="npz"):
+                ransac="homography", ransac_threshold=RANSAC_DEFAULT_THRESHOLD["homography"], resize=0, save_format="npz",
+                matcher="SAM", features="auto"):
         out = run_match(image0, image1, max_keypoints, match_threshold, ransac, ransac_threshold, resize, save_format,
-                        weights)
+                        weights, matcher, features)
         return (*out, headline(out[2]))
 
     with gr.Blocks(title=TITLE, analytics_enabled=False, delete_cache=(3600, 3600)) as demo:
@@ -211,10 +232,15 @@ def build_demo(weights=None) -> gr.Blocks:
                     image1 = image_input("Image B", "image1")
                 gr.Examples(EXAMPLES, inputs=[image0, image1], label="Example: Graffiti 1 → 3 (Oxford affine set)")
             with gr.Column(scale=2, min_width=300):
+                with gr.Row(equal_height=True):
+                    matcher = gr.Dropdown(list(MATCHER_CHOICES), value="SAM", label="Matcher", min_width=150,
+                                          elem_id="matcher")
+                    features = gr.Dropdown(list(FEATURE_CHOICES), value="auto", label="Features", min_width=100,
+                                           info="auto: the matcher's own", elem_id="features")
                 max_keypoints = gr.Slider(64, 4096, value=DEFAULT_MAX_KEYPOINTS, step=64, label="Max keypoints",
                                           info="per image, strongest first")
                 match_threshold = gr.Slider(0.0, 1.0, value=default_conf["match_threshold"], step=0.01,
-                                            label="Match threshold θ", info="keep matches whose confidence exceeds θ")
+                                            label="Match threshold θ", info="SAM: keep matches whose confidence exceeds θ")
                 with gr.Row(equal_height=True):
                     ransac = gr.Dropdown(list(RANSAC_METHODS), value="homography", label="RANSAC model", min_width=120)
                     ransac_threshold = gr.Number(RANSAC_DEFAULT_THRESHOLD["homography"], minimum=0.1, maximum=50,
@@ -236,7 +262,8 @@ def build_demo(weights=None) -> gr.Blocks:
             file_out = gr.File(label="Matches file", scale=2, elem_id="download")
 
         ransac.change(on_ransac, ransac, ransac_threshold, api_visibility="private")
-        run.click(handler, [image0, image1, max_keypoints, match_threshold, ransac, ransac_threshold, resize, save_format],
+        run.click(handler, [image0, image1, max_keypoints, match_threshold, ransac, ransac_threshold, resize, save_format,
+                            matcher, features],
                   [matches_out, groups_out, stats_out, file_out, summary_out], api_name="match", concurrency_limit=1)
     return demo
 

@@ -22,7 +22,8 @@ def _int_list(text: str, what: str) -> list[int]:
 @user_errors
 def bench(
     keypoints: str = typer.Option("512,1024,2048,4096", "--keypoints", "-k", help="Keypoint counts per image, comma-separated."),
-    matchers: str = typer.Option("sam,superglue", "--matchers", help="Comma-separated: sam, superglue (the in-project reference), sam_ref (SAM on its reference code path)."),
+    matchers: str = typer.Option("sam,superglue", "--matchers", help="Comma-separated: sam (dtype auto), sam_fp32, superglue (the in-project reference), sam_ref (SAM on its reference code path), lightglue (pretrained, adaptive), lightglue_full."),
+    inputs: str = typer.Option("structured", "--inputs", help="structured (synthetic pairs) | graf (the same ALIKED keypoints of graf1/graf3 for SAM and LightGlue)."),
     repeats: int = typer.Option(5, "--repeats", "-r", min=1, help="Timed forward passes per size (median reported)."),
     warmup: int = typer.Option(1, "--warmup", min=0, help="Untimed passes first."),
     threads: Optional[int] = typer.Option(None, "--threads", min=1, help="torch threads (default: torch's, all cores)."),
@@ -46,7 +47,7 @@ def bench(
     names = [m for m in matchers.replace(" ", "").split(",") if m]
     report = run_bench(sizes, names, repeats=repeats, warmup=warmup, threads=threads, batch=batch,
                        batch_keypoints=batch_keypoints, e2e_keypoints=e2e_keypoints or None, flops=flops,
-                       sinkhorn=sinkhorn, weights=weights,
+                       sinkhorn=sinkhorn, weights=weights, inputs=inputs,
                        progress=lambda text: err_console.print(f"[dim]bench:[/] {text}", highlight=False))
     text = format_report(report)
     console.print(text, highlight=False, soft_wrap=True)

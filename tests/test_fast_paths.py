@@ -1,5 +1,6 @@
-"""Inference fast paths (shared-exp / flash cross-attention, folded projections, exp-domain Sinkhorn)
-give the reference results; training and autograd still take the reference path."""
+"""Fast paths give the reference results: at inference shared-exp / flash cross-attention, folded
+projections, exp-domain Sinkhorn (fp32, and bf16 autocast within a stated agreement); in training the
+exp-domain Sinkhorn gives the log-space reference's loss and gradients."""
 import copy
 
 import pytest
@@ -16,7 +17,7 @@ def structured_model(seed=0, **kw):
     """NN-initialised (so the noisy copies match) with small random residual branches (so that the
     attention layers actually change the features and a wrong fast path would show)."""
     torch.manual_seed(seed)
-    model = SAM(**{**SMALL, "alpha_init": 30.0, "nn_init": True, **kw}).eval()
+    model = SAM(**{**SMALL, "alpha_init": 30.0, "nn_init": True, "inference_dtype": "float32", **kw}).eval()
     with torch.no_grad():
         for layer in model.layers:
             for lin in (layer.mlp0[-1], layer.mlp1[-1]):
@@ -217,3 +218,42 @@ def test_inference_dtype_validated_and_bf16_runs(pair_factory):
     assert out["log_assignment"].dtype == torch.float32
     agree = (out["matches0"] == ref["matches0"]).float().mean()
     assert agree > 0.9
+
+
+def _loss_and_grads(model, data, gt, seed=3):
+    model.zero_grad()
+    torch.manual_seed(seed)  # the same Gumbel noise for both paths
+    loss = model.loss(model(data), gt)["total"].mean()
+    loss.backward()
+    return loss.item(), torch.cat([p.grad.flatten() for p in model.parameters() if p.grad is not None])
+
+
+@pytest.mark.parametrize("alpha", [30.0, 400.0])  # 400: a calibrated nn_init, most exp() arguments underflow
+def test_training_exp_sinkhorn_gives_the_reference_gradients(pair_factory, alpha):
+    """Training's exp-domain Sinkhorn (the default) against the log-space reference: the same loss and the
+    same gradient vector within 1e-4 relative (fp32 summation order), on a padded, masked batch."""
+    fast = structured_model(alpha_init=alpha).train()
+    ref = copy.deepcopy(fast)
+    ref.conf = {**fast.conf, "train_sinkhorn_mode": "log"}
+    pairs = [pair_factory(M=m, dim=32, seed=s) for m, s in ((40, 0), (31, 1))]
+    data = padded_batch([p[0] for p in pairs])
+    M = data["image0"]["keypoints"].shape[1]
+    pad = lambda t: torch.cat([t, t.new_full((M - t.shape[0],), -2)])  # noqa: E731
+    gt = {"gt_matches0": torch.stack([pad(p[1][0]) for p in pairs]), "gt_matches1": torch.stack([pad(p[2][0]) for p in pairs])}
+    loss_f, grad_f = _loss_and_grads(fast, data, gt)
+    loss_r, grad_r = _loss_and_grads(ref, data, gt)
+    assert abs(loss_f - loss_r) <= 1e-4 * abs(loss_r), (loss_f, loss_r)
+    assert (grad_f - grad_r).norm() <= 1e-4 * grad_r.norm(), ((grad_f - grad_r).norm(), grad_r.norm())
+
+
+def test_auto_dtype_resolves_by_hardware(monkeypatch):
+    from sam import precision
+
+    monkeypatch.setattr(precision, "cpu_has_fast_bf16", lambda: True)
+    assert precision.autocast_dtype("auto", "cpu") == torch.bfloat16
+    monkeypatch.setattr(precision, "cpu_has_fast_bf16", lambda: False)
+    assert precision.autocast_dtype("auto", "cpu") == torch.float32
+    assert precision.autocast_dtype("float32", "cpu") == torch.float32
+    assert precision.autocast_dtype(True, "cpu") == torch.bfloat16
+    with pytest.raises(ValueError):
+        precision.autocast_dtype("int8", "cpu")

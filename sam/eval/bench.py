@@ -33,7 +33,11 @@ from pathlib import Path
 import torch
 
 KEYPOINTS = (512, 1024, 2048, 4096)
-MATCHERS = ("sam", "superglue", "sam_ref")  # sam_ref: SAM with the reference (training) code path
+# sam: inference_dtype auto (bf16 where the CPU has AMX/AVX512-BF16); sam_fp32: the fp32 reference numerics;
+# sam_ref: SAM with the reference (training) code path; lightglue: pretrained LightGlue-ALIKED, adaptive depth
+# and width as its package ships it; lightglue_full: every layer on every point.
+MATCHERS = ("sam", "sam_fp32", "superglue", "sam_ref", "lightglue", "lightglue_full")
+INPUTS = ("structured", "graf")
 RESULT_TAG = "SAM_BENCH_RESULT "
 ASSETS = Path(__file__).resolve().parents[2] / "assets"
 
@@ -62,20 +66,55 @@ def structured_pair(num_keypoints: int, input_dim: int, batch: int = 1, seed: in
             "image1": {"keypoints": k1, "descriptors": d1, "scores": torch.rand(B, n, generator=g), "image_size": sizes}}
 
 
-def build_matcher(name: str, seed: int = 0, weights=None):
-    """The paper-config SAM (sam_ref: with fast_inference off and log-space Sinkhorn, i.e. the code
-    path training uses) or the SuperGlue-style reference; random weights, eval mode. `weights`: a SAM
-    safetensors file to time instead of the random paper-config model (SAM rows only)."""
+def graf_pair(num_keypoints: int) -> dict:
+    """Model input of real keypoints: ALIKED (up to `num_keypoints`, detection threshold 0 so that every
+    size is reached) on assets/graf1.png and graf3.png, the pair LightGlue's timings are quoted on."""
+    from ..features.aliked import ALIKEDExtractor
+
+    ex = ALIKEDExtractor(num_keypoints, detection_threshold=0.0)
+    out = {}
+    for i, name in enumerate(("graf1.png", "graf3.png")):
+        import cv2
+
+        f = ex.extract(cv2.imread(str(ASSETS / name), cv2.IMREAD_GRAYSCALE))
+        out[f"image{i}"] = {"keypoints": torch.from_numpy(f.keypoints)[None], "descriptors": torch.from_numpy(f.descriptors)[None],
+                            "scores": torch.from_numpy(f.scores)[None], "image_size": torch.tensor([f.image_size], dtype=torch.float32)}
+    return out
+
+
+class _PeerTimed(torch.nn.Module):
+    """A pretrained LightGlue with SAM's call signature and a `conf["input_dim"]`, for the timing loop."""
+
+    def __init__(self, adaptive: bool):
+        super().__init__()
+        from ..peers import load_lightglue
+
+        self.lg = load_lightglue("lightglue", adaptive=adaptive)
+        self.conf = {"input_dim": self.lg.conf.input_dim}
+
+    def forward(self, data):
+        strip = lambda im: {k: im[k] for k in ("keypoints", "descriptors", "image_size")}  # noqa: E731
+        return self.lg({"image0": strip(data["image0"]), "image1": strip(data["image1"])})
+
+
+def build_matcher(name: str, seed: int = 0, weights=None, input_dim: int | None = None):
+    """The paper-config SAM (sam_fp32: float32 network; sam_ref: with fast_inference off and log-space
+    Sinkhorn, i.e. the code path training uses), the SuperGlue-style reference, or pretrained LightGlue-ALIKED
+    (lightglue, lightglue_full); random SAM / SuperGlue weights, eval mode. `weights`: a SAM safetensors file
+    to time instead of the random paper-config model (SAM rows only); `input_dim`: the random SAM's."""
     torch.manual_seed(seed)
-    if name in ("sam", "sam_ref"):
+    if name in ("sam", "sam_fp32", "sam_ref"):
         from ..model import SAM
 
-        ref = {} if name == "sam" else {"fast_inference": False, "sinkhorn_mode": "log"}
+        ref = {"sam": {}, "sam_fp32": {"inference_dtype": "float32"},
+               "sam_ref": {"fast_inference": False, "sinkhorn_mode": "log", "inference_dtype": "float32"}}[name]
         if weights:
             from ..io.weights import load_model
 
             return load_model(weights, **ref)
-        return SAM(**ref).eval()
+        return SAM(**ref, **({"input_dim": input_dim} if input_dim else {})).eval()
+    if name in ("lightglue", "lightglue_full"):
+        return _PeerTimed(adaptive=name == "lightglue").eval()
     if name == "superglue":
         from .superglue_ref import SuperGlueReference
 
@@ -130,10 +169,17 @@ def _maxrss_bytes() -> int:
     return int(r) * (1 if sys.platform == "darwin" else 1024)
 
 
-def measure_matcher(name: str, num_keypoints: int, repeats: int, warmup: int, flops: bool = True, weights=None) -> dict:
-    """One matcher at one size, in this process (call it in a fresh one for a clean peak memory)."""
-    model = build_matcher(name, weights=weights)
-    data = structured_pair(num_keypoints, model.conf["input_dim"])
+def measure_matcher(name: str, num_keypoints: int, repeats: int, warmup: int, flops: bool = True, weights=None,
+                    inputs: str = "structured") -> dict:
+    """One matcher at one size, in this process (call it in a fresh one for a clean peak memory).
+    inputs: structured (synthetic, `structured_pair`) or graf (real ALIKED keypoints, `graf_pair`)."""
+    if inputs == "graf":
+        data = graf_pair(num_keypoints)
+        model = build_matcher(name, weights=weights, input_dim=data["image0"]["descriptors"].shape[-1])
+    else:
+        model = build_matcher(name, weights=weights)
+        data = structured_pair(num_keypoints, model.conf["input_dim"])
+    num_keypoints = int(data["image0"]["keypoints"].shape[1])
     rss_before = _maxrss_bytes()
     with torch.inference_mode():
         med, times, cpu = _median_seconds(lambda: model(data), repeats, warmup)
@@ -253,7 +299,7 @@ def _worker(task: dict) -> dict:
     kind = task["kind"]
     if kind == "matcher":
         return measure_matcher(task["matcher"], task["keypoints"], task["repeats"], task["warmup"], task.get("flops", True),
-                               task.get("weights"))
+                               task.get("weights"), task.get("inputs", "structured"))
     if kind == "batching":
         return measure_batching(task["keypoints"], task["batch"], task["repeats"], task["warmup"], task.get("weights"))
     if kind == "sinkhorn":
@@ -278,9 +324,12 @@ def machine_info() -> dict:
 
 def run_bench(keypoints=KEYPOINTS, matchers=("sam", "superglue"), repeats: int = 5, warmup: int = 1, threads: int | None = None,
               batch: int = 8, batch_keypoints: int = 512, e2e_keypoints: int | None = 2048, flops: bool = True,
-              sinkhorn: bool = True, weights=None, progress=None) -> dict:
+              sinkhorn: bool = True, weights=None, progress=None, inputs: str = "structured") -> dict:
     """The whole benchmark; `progress(text)` is called before each step. Returns a JSON-able report.
-    `weights`: time this SAM safetensors instead of the random paper-config SAM."""
+    `weights`: time this SAM safetensors instead of the random paper-config SAM. `inputs`: every matcher on
+    the same synthetic pairs (structured) or on the same ALIKED keypoints of graf1/graf3 (graf)."""
+    if inputs not in INPUTS:
+        raise ValueError(f"unknown inputs '{inputs}': choose from {', '.join(INPUTS)}")
     if repeats < 1 or warmup < 0:
         raise ValueError("repeats must be >= 1 and warmup >= 0")
     for n in keypoints:
@@ -303,13 +352,13 @@ def run_bench(keypoints=KEYPOINTS, matchers=("sam", "superglue"), repeats: int =
         for n in keypoints:
             say(f"{m} at {n} keypoints")
             row = _run_worker({"kind": "matcher", "matcher": m, "keypoints": int(n), "repeats": repeats,
-                               "warmup": warmup, "flops": flops, "weights": weights if m != "superglue" else None},
-                              threads)
+                               "warmup": warmup, "flops": flops, "weights": weights if m.startswith("sam") else None,
+                               "inputs": inputs if m != "superglue" else "structured"}, threads)
             if flops:
                 row["gemm_fraction"] = row["gflops_per_s"] * 1e9 / gemm
                 row["gemm_fraction_cpu"] = row["gflop"] / (row["cpu_ms"] / 1000) * 1e9 / gemm_cpu
             rows.append(row)
-    report = {"kind": "bench", "machine": machine_info(), "gemm_gflops_per_s": gemm / 1e9,
+    report = {"kind": "bench", "machine": machine_info(), "gemm_gflops_per_s": gemm / 1e9, "inputs": inputs,
               "gemm_gflop_per_cpu_s": gemm_cpu / 1e9, "rows": rows, "sam_weights": weights or "random (paper config)"}
     if sinkhorn:
         report["sinkhorn"] = []
@@ -331,7 +380,8 @@ def run_bench(keypoints=KEYPOINTS, matchers=("sam", "superglue"), repeats: int =
 def format_report(report: dict) -> str:
     """Markdown tables of a `run_bench` report."""
     mach = report["machine"]
-    lines = [f"SAM weights: {report.get('sam_weights', 'random (paper config)')}.",
+    lines = [f"SAM weights: {report.get('sam_weights', 'random (paper config)')}. Inputs: "
+             f"{'ALIKED keypoints of graf1/graf3 (SuperGlue ref.: synthetic)' if report.get('inputs') == 'graf' else 'synthetic structured pairs'}.",
              f"Machine: {mach['cpu']}, {mach['cores']} cores, {mach['threads']} torch threads, torch {mach['torch']}; "
              f"load average at start {', '.join(f'{x:.1f}' for x in mach.get('load_average') or [])}.",
              f"Measured fp32 GEMM (2048^3): {report['gemm_gflops_per_s']:.0f} GFLOP/s "
@@ -340,7 +390,9 @@ def format_report(report: dict) -> str:
              f"of GEMM = achieved FLOP/s over the GEMM's, by wall time and by CPU time.", "",
              "| matcher | keypoints | median ms | CPU ms | matches | GFLOP | GFLOP/s | of GEMM | of GEMM (CPU) | peak RSS MB | forward peak MB |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
-    names = {"sam": "SAM (paper config)", "superglue": "SuperGlue-style ref.", "sam_ref": "SAM, reference path"}
+    names = {"sam": "SAM (paper config, dtype auto)", "sam_fp32": "SAM (paper config, fp32)", "superglue": "SuperGlue-style ref.",
+             "sam_ref": "SAM, reference path", "lightglue": "LightGlue-ALIKED (adaptive, pretrained)",
+             "lightglue_full": "LightGlue-ALIKED (full depth, pretrained)"}
     for r in report["rows"]:
         fl = (f"{r['gflop']:.1f} | {r['gflops_per_s']:.0f} | {100 * r['gemm_fraction']:.0f}% | "
               f"{100 * r.get('gemm_fraction_cpu', float('nan')):.0f}%" if "gflop" in r else "- | - | - | -")

@@ -5,7 +5,6 @@ image tokens = wave-encoded descriptors -> + k selected group tokens -> L multi-
 """
 from __future__ import annotations
 
-import functools
 import math
 
 import torch
@@ -29,11 +28,11 @@ default_conf = {
     "sinkhorn_iterations": 100,  # at inference
     "train_sinkhorn_iterations": None,  # None: same as inference
     "sinkhorn_tol": 0.0,         # > 0: stop early at inference once marginals converge
-    # inference only (eval mode without autograd); training always runs the reference path
+    # inference only (eval mode without autograd); training takes train_sinkhorn_mode and fp32 unless autocast
     "fast_inference": True,      # flash / shared-exp attention, folded projections (same results)
     "sinkhorn_mode": "exp",      # exp: exp-domain iterations (same iterates) | log: the log-space reference
     "inference_dtype": "auto",   # auto (bf16 on AMX/AVX512-BF16 CPUs and CUDA, else fp32) | float32 | bfloat16 | float16
-    "train_sinkhorn_floor": True,  # training: exp() arguments floored at -80 (same gradients; log: the reference)
+    "train_sinkhorn_mode": "exp",  # training: exp (exp-domain iterations, the reference's gradients) | log (reference)
     "keypoint_norm": 0.7,
     # ablation switches (paper Tables 3-5)
     "group_token": "selection",  # selection | random | learnable
@@ -95,8 +94,9 @@ class SAM(nn.Module):
         unknown = set(conf) - set(default_conf)
         if unknown:
             raise ValueError(f"unknown SAM config keys: {', '.join(sorted(unknown))}")
-        if conf["sinkhorn_mode"] not in SINKHORN_MODES:
-            raise ValueError(f"sinkhorn_mode must be one of {SINKHORN_MODES}, not {conf['sinkhorn_mode']!r}")
+        for key in ("sinkhorn_mode", "train_sinkhorn_mode"):
+            if conf[key] not in SINKHORN_MODES:
+                raise ValueError(f"{key} must be one of {SINKHORN_MODES}, not {conf[key]!r}")
         if conf["inference_dtype"] not in INFERENCE_DTYPES:
             raise ValueError(f"inference_dtype must be one of {tuple(INFERENCE_DTYPES)}, not {conf['inference_dtype']!r}")
         self.conf = conf
@@ -174,11 +174,11 @@ class SAM(nn.Module):
         if self.training and self.conf["train_sinkhorn_iterations"]:
             iters = self.conf["train_sinkhorn_iterations"]
         tol = 0.0 if self.training else self.conf["sinkhorn_tol"]
-        if fast and self.conf["sinkhorn_mode"] == "exp":
-            transport = exp_optimal_transport
+        if torch.is_grad_enabled():
+            mode = self.conf["train_sinkhorn_mode"]
         else:
-            floored = torch.is_grad_enabled() and self.conf["train_sinkhorn_floor"]
-            transport = functools.partial(log_optimal_transport, floored=floored)
+            mode = self.conf["sinkhorn_mode"] if fast else "log"
+        transport = exp_optimal_transport if mode == "exp" else log_optimal_transport
         with torch.autocast(scores.device.type, enabled=False):  # optimal transport always in fp32
             log_p = transport(scores.float(), self.dustbin.float(), iters, mask0, mask1, tol)
         m0, m1, s0, s1 = filter_matches(log_p, self.conf["match_threshold"], mask0, mask1)

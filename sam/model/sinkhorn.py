@@ -1,8 +1,9 @@
 """Optimal transport with one learnable dustbin score and SuperGlue's marginals (DESIGN.md 7).
 
-`log_optimal_transport` is the reference (log-space iterations, used in training). `exp_optimal_transport`
-runs the very same iterates in the exp domain (two matrix-vector products per iteration instead of two
-log-sum-exps) for inference, and falls back to the reference when fp32 cannot hold its scalings.
+`log_optimal_transport` is the reference (log-space iterations). `exp_optimal_transport` runs the very same
+iterates in the exp domain (two matrix-vector products per iteration instead of two log-sum-exps, one exp()
+in all instead of two per iteration) for inference and training (it is differentiable: the gradients are the
+reference's, tested), and falls back to the reference when fp32 cannot hold its scalings.
 """
 from __future__ import annotations
 
@@ -47,32 +48,22 @@ def transport_problem(scores: torch.Tensor, dustbin: torch.Tensor, mask0=None, m
     return couplings, log_mu, log_nu, norm, rows, cols
 
 
-def logsumexp_floored(x: torch.Tensor, dim: int) -> torch.Tensor:
-    """logsumexp whose exp() arguments are floored at EXP_FLOOR below the maximum, differentiable (training).
-    A floored term weighs < e^-80 of the largest one, so value and gradient differ from torch.logsumexp by
-    less than (terms) e^-80 relative, while CPU exp() never takes its underflow slow path."""
-    m = x.detach().amax(dim, keepdim=True)
-    return (x - m).clamp(min=EXP_FLOOR).exp().sum(dim).log() + m.squeeze(dim)
-
-
 def log_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: int,
                           mask0: torch.Tensor | None = None, mask1: torch.Tensor | None = None,
-                          tol: float = 0.0, floored: bool = False) -> torch.Tensor:
+                          tol: float = 0.0) -> torch.Tensor:
     """Partial assignment log P [B, M+1, N+1] from scores [B, M, N].
 
     Each real point carries mass 1/(m+n); image 0's dustbin row n/(m+n) and image 1's dustbin column
     m/(m+n), with m, n the valid counts per pair (padded points carry none). The result is scaled by
     (m+n) so that the real rows and columns sum to 1. With tol > 0 the iterations stop early once the
-    row marginals are met to within tol (L1 over a pair, checked every 10 iterations). floored: the
-    iterations use `logsumexp_floored` (training's fast path; the reference is floored=False).
+    row marginals are met to within tol (L1 over a pair, checked every 10 iterations).
     """
     couplings, log_mu, log_nu, norm, _, _ = transport_problem(scores, dustbin, mask0, mask1)
-    lse = logsumexp_floored if floored else torch.logsumexp
     u = torch.zeros_like(log_mu)
     v = torch.zeros_like(log_nu)
     for it in range(iters):
-        u = log_mu - lse(couplings + v[:, None, :], dim=2)
-        v = log_nu - lse(couplings + u[:, :, None], dim=1)
+        u = log_mu - torch.logsumexp(couplings + v[:, None, :], dim=2)
+        v = log_nu - torch.logsumexp(couplings + u[:, :, None], dim=1)
         if tol > 0 and it % 10 == 9:
             # Columns are exact right after the v update; the rows tell how far from converged we are.
             row = torch.logsumexp(couplings + u[:, :, None] + v[:, None, :], dim=2)
@@ -100,7 +91,7 @@ def exp_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: in
     (stabilised Sinkhorn). K's exponents are floored at EXP_FLOOR; every iteration checks that the
     floored entries cannot matter (see SPREAD) and otherwise folds the scalings into u, v and
     recomputes K from the exact couplings. The result is C + u + v from the exact couplings.
-    Not for autograd (in-place updates). Falls back to the reference for empty images, zero
+    Differentiable (its in-place updates touch only tensors that backward does not need). Falls back to the reference for empty images, zero
     iterations, non-finite values or more than MAX_ABSORB foldings.
     """
     B, M, N = scores.shape
