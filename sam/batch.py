@@ -115,11 +115,11 @@ def match_pairs(pairs_path, image_dir, features_path, matches_path, matcher=None
                 max_keypoints: int = 1024, batch_size: int | None = None, resize: int | None = None,
                 threshold: float | None = None,
                 superpoint_weights: str | None = None, device: str = "cpu", progress: Progress | None = None,
-                commit_interval: float = 30.0, feature_cache: int = 256) -> MatchPairsReport:
+                commit_interval: float = 30.0, feature_cache: int = 256, dtype: str | None = None) -> MatchPairsReport:
     """Features and matches of every pair in `pairs_path` into hloc h5 files, resuming a previous run.
 
     `matcher` (a sam.matching.Matcher) is built from weights / max_keypoints / threshold / superpoint_weights /
-    device when not given. `batch_size` pairs per model call, by default 1 on a CPU (one pair already keeps
+    device / dtype (the network's: auto, or float32 for the reference numerics) when not given. `batch_size` pairs per model call, by default 1 on a CPU (one pair already keeps
     the cores busy, batching only adds padding: README, Performance) and 8 on CUDA. Raises FileNotFoundError /
     ValueError (one line) for bad input before writing anything.
     """
@@ -159,7 +159,7 @@ def match_pairs(pairs_path, image_dir, features_path, matches_path, matcher=None
 
     # ---- the model and the provenance of existing files
     if matcher is None:
-        matcher = Matcher(weights, max_keypoints, threshold, superpoint_weights=superpoint_weights, device=device)
+        matcher = Matcher(weights, max_keypoints, threshold, superpoint_weights=superpoint_weights, device=device, dtype=dtype)
     model, input_dim = matcher.model, matcher.model.conf["input_dim"]
     for dim, n in dims.items():
         if dim != input_dim:

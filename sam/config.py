@@ -42,6 +42,7 @@ DEFAULT_CONFIG = {
         "schedule": "cosine",    # cosine | constant
         "min_lr_ratio": 0.0,
         "grad_clip": 1.0,
+        "teacher_weight": 0.0,   # lambda_t of the distillation term (data from `samcli prepare teacher`); 0: off
         "log_every": 10,
         "val_every": 500,
         "checkpoint_every": 100,

@@ -140,8 +140,8 @@ class Matcher:
             raise ValueError(f"the weights {self.weights.name} were trained on {trained_on} features, not {self.features}")
         self.extractor = build_extractor(self.features, max_keypoints, superpoint_weights, detection_threshold)
         if input_dim is not None and self.extractor.descriptor_dim != input_dim:
-            raise ValueError(f"{self.features} descriptors are {self.extractor.descriptor_dim}-d but matcher '{matcher}' "
-                             f"expects {input_dim}-d")
+            expects = "the weights expect" if matcher == "sam" else f"matcher '{matcher}' expects"
+            raise ValueError(f"{self.features} descriptors are {self.extractor.descriptor_dim}-d but {expects} {input_dim}-d")
 
     def extract(self, image: np.ndarray, resize: int | None = None, notices: list | None = None,
                 original_size: tuple[int, int] | None = None) -> Features:

@@ -23,6 +23,7 @@ def match_pairs(
     threshold: Optional[float] = typer.Option(None, "--threshold", min=0.0, max=1.0, help="Match threshold θ."),
     superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights", help="superpoint_v1.pth, for SuperPoint models."),
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
+    dtype: Optional[str] = typer.Option(None, "--dtype", help="SAM's network dtype: auto (default: bf16 where the CPU has AMX/AVX512-BF16) | float32 (the reference)."),
 ):
     """Match every pair of a pairs file into hloc's features.h5 / matches.h5 (resumable)."""
     import torch
@@ -44,7 +45,7 @@ def match_pairs(
         report = run(pairs, image_dir, features, matches, weights=weights, max_keypoints=max_keypoints,
                      batch_size=batch_size, resize=resize, threshold=threshold,
                      superpoint_weights=str(superpoint_weights) if superpoint_weights else None, device=device,
-                     progress=progress)
+                     progress=progress, dtype=dtype)
     for notice in report.notices:
         err_console.print(f"[yellow]notice:[/] {notice}")
     console.print(f"{report.pairs} pairs: {report.matched} matched, {report.inverted} from their reverse, "

@@ -8,7 +8,7 @@ import typer
 
 from .common import console, err_console, progress_bar, user_errors
 
-app = typer.Typer(help="Prepare datasets: homography pairs, MegaDepth indices, synthetic scenes.", no_args_is_help=True)
+app = typer.Typer(help="Prepare datasets: homography pairs, MegaDepth indices, synthetic scenes, teacher labels.", no_args_is_help=True)
 
 
 @app.command("homography")
@@ -148,3 +148,21 @@ def synthetic_scene(
     procedural = sum(t == "procedural" for t in report["textures"])
     console.print(f"{report['views']} views, {report['points3D']} 3D points, {span}, {report['pairs_gt']} GT pairs"
                   f"{f' ({procedural} procedural textures)' if procedural else ''} -> {report['scene_dir']}")
+
+
+@app.command("teacher")
+@user_errors
+def teacher(
+    data: Path = typer.Option(..., "--data", help="Pair h5 (samcli prepare homography) to label."),
+    out: Path = typer.Option(..., "--out", help="Copy of --data with the teacher's labels added."),
+    peer: str = typer.Option("lightglue", "--peer", help="lightglue (ALIKED features) | lightglue-disk | xfeat-lighterglue."),
+    top_k: int = typer.Option(8, "--top-k", min=1, help="Entries kept per row and column (plus the dustbin)."),
+    overwrite: bool = typer.Option(False, "--overwrite"),
+):
+    """Add a pretrained peer's log-assignment (top-k per row and column + dustbin) for train.teacher_weight."""
+    from sam.data.teacher import label_pairs
+
+    with progress_bar() as bar:
+        task = bar.add_task("teacher", total=None, info="")
+        n = label_pairs(data, out, peer, top_k, overwrite, progress=lambda done, total: bar.update(task, completed=done, total=total))
+    console.print(f"{n} pairs labelled by {peer} -> {out}")

@@ -6,7 +6,7 @@ from typing import List, Optional
 
 import typer
 
-from .common import console, user_errors
+from .common import console, progress_bar, user_errors
 
 
 @user_errors
@@ -32,5 +32,11 @@ def train(
         cfg["data"]["val"] = str(val)
     if max_steps:
         cfg["train"]["max_steps"] = max_steps
-    result = Trainer(cfg, out, resume=resume, quiet=quiet, overwrite=overwrite).run()
+    trainer = Trainer(cfg, out, resume=resume, quiet=quiet, overwrite=overwrite)
+    if quiet:
+        result = trainer.run()
+    else:
+        with progress_bar() as bar:
+            task = bar.add_task("train", total=trainer.stop_step, completed=trainer.start_step, info="")
+            result = trainer.run(lambda done, total, info: bar.update(task, completed=done, info=info))
     console.print(f"done: {result['steps']} steps, best val F1 {result['best_f1']:.2f} -> {out / 'model.safetensors'}")

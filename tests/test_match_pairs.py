@@ -61,7 +61,7 @@ def scene(tmp_path_factory):
 def cli(scene, out: Path, *extra, pairs=None):
     args = ["match-pairs", str(pairs or scene["pairs"]), "--image-dir", str(scene["images"]), "--features",
             str(out / "features.h5"), "--matches", str(out / "matches.h5"), "--weights", str(scene["weights"]),
-            "--max-keypoints", str(K), "--resize", "800", "--device", "cpu", *extra]
+            "--max-keypoints", str(K), "--resize", "800", "--device", "cpu", "--dtype", "float32", *extra]
     return CliRunner().invoke(app, args)
 
 
@@ -174,7 +174,7 @@ def test_rerun_skips_and_resumes(scene, first_run, tmp_path):
 
 
 def test_batched_equals_one_by_one(scene, tmp_path):
-    kw = dict(weights=scene["weights"], max_keypoints=K, resize=800)
+    kw = dict(weights=scene["weights"], max_keypoints=K, resize=800, dtype="float32")  # exact equality: fp32 reference
     r1 = match_pairs(scene["pairs"], scene["images"], tmp_path / "f1.h5", tmp_path / "m1.h5", batch_size=1, **kw)
     r4 = match_pairs(scene["pairs"], scene["images"], tmp_path / "f4.h5", tmp_path / "m4.h5", batch_size=4, **kw)
     assert r1.matched == r4.matched == 5
@@ -191,7 +191,7 @@ def test_match_batch_pads_with_masks(scene):
     """The padded batch call gives what one call per pair gives, with unequal keypoint counts."""
     from sam.matching import Matcher
 
-    matcher = Matcher(scene["weights"], max_keypoints=K)
+    matcher = Matcher(scene["weights"], max_keypoints=K, dtype="float32")
     img = cv2.imread(str(scene["images"] / "graf1.png"), cv2.IMREAD_GRAYSCALE)
     f0 = matcher.extract(img)
     f1 = matcher.extract(cv2.imread(str(scene["images"] / "sub" / "graf3.png"), cv2.IMREAD_GRAYSCALE))

@@ -43,3 +43,15 @@ def test_match_command_on_the_example_pair(tmp_path):
     m = np.load(tmp_path / "m.npz")
     assert len(m["matches"]) > 50 and m["inliers"].mean() > 0.5
     assert (tmp_path / "vis.png").stat().st_size > 10_000
+
+
+def test_auto_dtype_keeps_the_fp32_matches_on_graf():
+    """inference_dtype auto (bf16 autocast where the CPU has AMX/AVX512-BF16, else fp32) keeps >= 99 % of
+    the fp32 reference's matches, and --dtype float32 is the reference."""
+    from sam.matching import Matcher
+
+    ref = Matcher(max_keypoints=1024, dtype="float32").match(ASSETS / "graf1.png", ASSETS / "graf3.png").matches0
+    auto = Matcher(max_keypoints=1024).match(ASSETS / "graf1.png", ASSETS / "graf3.png").matches0
+    kept = (auto[ref >= 0] == ref[ref >= 0]).mean()
+    assert kept >= 0.99, kept
+    assert abs(int((auto >= 0).sum()) - int((ref >= 0).sum())) <= 0.01 * (ref >= 0).sum()

@@ -15,7 +15,8 @@ SIZE = (320, 240)
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     out = tmp_path_factory.mktemp("scene")
-    report = make_scene(out, views=5, seed=0, size=SIZE)
+    # procedural textures: the geometry checks must not depend on which wallpaper packages a machine has
+    report = make_scene(out, views=5, seed=0, size=SIZE, textures="procedural")
     return out, report
 
 

@@ -9,6 +9,8 @@ import torch
 
 from .prepare import SCHEMA_VERSION
 
+# written by sam.data.teacher (kept here so that reading a pair file needs no teacher code)
+TEACHER_KEYS = ("teacher_idx0", "teacher_logp0", "teacher_idx1", "teacher_logp1")
 KEYS = ("keypoints0", "keypoints1", "scores0", "scores1", "descriptors0", "descriptors1",
         "gt_matches0", "gt_matches1", "H_0to1")
 
@@ -50,6 +52,9 @@ class PairDataset(torch.utils.data.Dataset):
             self._file = h5py.File(self.path, "r")
         g = self._file["pairs"][self.keys[i]]
         item = {k: torch.from_numpy(np.asarray(g[k])) for k in KEYS}
+        for k in TEACHER_KEYS:  # sam.data.teacher labels, where the file has them
+            if k in g:
+                item[k] = torch.from_numpy(np.asarray(g[k])).long() if "idx" in k else torch.from_numpy(np.asarray(g[k])).float()
         for k in ("descriptors0", "descriptors1", "keypoints0", "keypoints1", "scores0", "scores1"):
             item[k] = item[k].float()
         item["image_size"] = torch.tensor([640.0, 480.0])

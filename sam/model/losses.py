@@ -35,3 +35,30 @@ def group_loss(log_groups0: torch.Tensor, log_groups1: torch.Tensor, gt0: torch.
     neg0 = -_masked_mean(log_groups0[..., 1], gt0 == -1)
     neg1 = -_masked_mean(log_groups1[..., 1], gt1 == -1)
     return pos + neg0 + neg1
+
+
+def _sparse_kl(log_student: torch.Tensor, idx: torch.Tensor, log_teacher: torch.Tensor) -> torch.Tensor:
+    """Per-row KL(teacher || student) on the teacher's stored support (top-k entries + dustbin, renormalised).
+
+    log_student [B, R, C+1] (dustbin last); idx [B, R, k] (-1: no entry); log_teacher [B, R, k+1] -> [B, R]
+    (0 for rows without any entry)."""
+    C = log_student.shape[-1] - 1
+    has = torch.cat([idx >= 0, idx.new_ones(idx.shape[:-1] + (1,), dtype=torch.bool)], -1)
+    cols = torch.cat([idx.clamp(min=0), idx.new_full(idx.shape[:-1] + (1,), C)], -1)
+    lt = log_teacher.masked_fill(~has, -float("inf"))
+    lt = lt - torch.logsumexp(lt, -1, keepdim=True)
+    pt = lt.exp()
+    ls = log_student.gather(-1, cols)
+    kl = (pt * (lt.masked_fill(~has, 0.0) - ls.masked_fill(~has, 0.0))).sum(-1)
+    return kl * (idx >= 0).any(-1)
+
+
+def distillation_loss(log_assignment: torch.Tensor, data: dict) -> torch.Tensor:
+    """Mean KL(teacher || SAM) over the rows of image 0 and the columns of image 1 that have teacher
+    targets (sam.data.teacher layout: teacher_idx0/1, teacher_logp0/1). log_assignment [B, M+1, N+1] -> [B]."""
+    M, N = log_assignment.shape[1] - 1, log_assignment.shape[2] - 1
+    rows = _sparse_kl(log_assignment[:, :M, :], data["teacher_idx0"], data["teacher_logp0"])
+    cols = _sparse_kl(log_assignment[:, :, :N].transpose(1, 2), data["teacher_idx1"], data["teacher_logp1"])
+    n0 = (data["teacher_idx0"] >= 0).any(-1).sum(-1).clamp(min=1)
+    n1 = (data["teacher_idx1"] >= 0).any(-1).sum(-1).clamp(min=1)
+    return rows.sum(-1) / n0 + cols.sum(-1) / n1

@@ -203,12 +203,16 @@ class SAM(nn.Module):
         g0, probs0, logp0, _ = self.grouping(f0, g0, mask0)
         g1, probs1, logp1, _ = self.grouping(f1, g1, mask1)
 
-        alpha = self.log_alpha.exp()
-        if self.conf["group_score"]:
-            scores = multi_level_scores(self.final_proj(f0), self.final_proj(f1), self.group_proj(g0), self.group_proj(g1),
-                                        probs0, probs1, alpha, self.beta)
-        else:
-            scores = multi_level_scores(self.final_proj(f0), self.final_proj(f1), alpha=alpha)
+        # Scores in fp32 even under autocast: alpha scales cosines to hundreds, where bf16's 8-bit mantissa
+        # would round them by whole units (the assignment's margins).
+        with torch.autocast(f0.device.type, enabled=False):
+            f0, f1, g0, g1, probs0, probs1 = (t.float() for t in (f0, f1, g0, g1, probs0, probs1))
+            alpha = self.log_alpha.exp()
+            if self.conf["group_score"]:
+                scores = multi_level_scores(self.final_proj(f0), self.final_proj(f1), self.group_proj(g0),
+                                            self.group_proj(g1), probs0, probs1, alpha, self.beta)
+            else:
+                scores = multi_level_scores(self.final_proj(f0), self.final_proj(f1), alpha=alpha)
         return scores, {
             "group_probs0": probs0, "group_probs1": probs1,
             "log_group_probs0": logp0, "log_group_probs1": logp1,

@@ -21,6 +21,7 @@ from ..eval.pose import gt_match_counts
 from ..io.atomic import write_text_atomic
 from ..io.weights import read_weights, save_weights, state_mismatch
 from ..model import SAM
+from ..model.losses import distillation_loss
 from ..precision import autocast_dtype
 from . import distributed as dist_utils
 from .checkpoint import load_checkpoint, save_checkpoint
@@ -175,6 +176,9 @@ class Trainer:
         torch.manual_seed(tc["seed"] + self.rank)
         self.train_set = build_dataset(cfg["data"]["train"], cfg, cfg["data"]["max_train_pairs"])
         self.val_set = build_dataset(cfg["data"]["val"], cfg) if cfg["data"]["val"] else None
+        if tc["teacher_weight"] and "teacher" not in self.train_set.attrs:
+            raise ValueError(f"train.teacher_weight needs teacher labels: {cfg['data']['train']} has none "
+                             "(add them with samcli prepare teacher)")
         dim = int(self.train_set.attrs.get("descriptor_dim", cfg["model"]["input_dim"]))
         if dim != cfg["model"]["input_dim"]:
             raise ValueError(f"the data has {dim}-d descriptors but model.input_dim is {cfg['model']['input_dim']}")
@@ -242,6 +246,8 @@ class Trainer:
             pred = self.net(to_model_input(batch, mask_padding))
             losses = self.model.loss(pred, batch)
         loss = losses["total"].mean()
+        if tc["teacher_weight"]:
+            loss = loss + tc["teacher_weight"] * distillation_loss(pred["log_assignment"], batch).mean()
         self.optimizer.zero_grad(set_to_none=True)
         finite = torch.isfinite(loss).to(torch.float32)
         finite = dist_utils.all_reduce_mean(finite)
@@ -255,16 +261,12 @@ class Trainer:
         self.scheduler.step()
         return float(dist_utils.all_reduce_mean(loss.detach()).item())
 
-    def run(self) -> dict:
+    def run(self, progress=None) -> dict:
+        """Train to the stop step. progress(done, total, info): called after each logged step (main rank)."""
         tc = self.cfg["train"]
         main = dist_utils.is_main(self.rank)
-        progress = None
-        if main and not self.quiet:
-            from samcli.common import progress_bar
-
-            progress = progress_bar()
-            progress.start()
-            task = progress.add_task("train", total=self.stop_step, completed=self.start_step, info="")
+        if not main:
+            progress = None
         t_last, n_last, recent = time.time(), 0, []
         self.samples_seen = []
         self.model.train()
@@ -290,7 +292,7 @@ class Trainer:
                 if self.quiet and main:
                     print(f"step {done}/{self.stop_step} loss {rec['loss']:.4f} lr {rec['lr']:.2e} {rec['pairs_per_s']:.1f} pairs/s", flush=True)
                 if progress:
-                    progress.update(task, completed=done, info=f"loss {rec['loss']:.3f} · {rec['pairs_per_s']:.1f} pairs/s")
+                    progress(done, self.stop_step, f"loss {rec['loss']:.3f} · {rec['pairs_per_s']:.1f} pairs/s")
                 t_last, n_last, recent = time.time(), 0, []
             is_best = False
             if self.val_set is not None and (done % tc["val_every"] == 0 or done == self.stop_step) and main:
@@ -305,8 +307,6 @@ class Trainer:
                     print(f"val step {done}: P {last_val['precision']:.1f} R {last_val['recall']:.1f} F1 {last_val['f1']:.1f}", flush=True)
             if done % tc["checkpoint_every"] == 0 or done == self.stop_step or is_best:
                 self._checkpoint(done, best=is_best)
-        if progress:
-            progress.stop()
         if main:
             best = self.out / "checkpoint_best.pt"
             features = str(self.train_set.attrs.get("features", "rootsift"))
