@@ -19,7 +19,7 @@ data:
   mask_padding: true      # padding keypoints hidden from model and loss, as at evaluation
 train:
   epochs: 10
-  schedule_steps: 3000
+  schedule_steps: 4000
   batch_size: 8
   lr: 1.0e-4
   warmup_steps: 200
@@ -30,4 +30,4 @@ train:
   val_every: 250
   checkpoint_every: 50
   num_threads: 2
-  bf16: auto
+  bf16: false             # fp32: bf16 (1.3x faster here) awaits its equal-step comparison
