@@ -6,12 +6,10 @@ wheel, the features pretrained LightGlue-ALIKED was trained on. Nothing is downl
 """
 from __future__ import annotations
 
-import hashlib
-
 import numpy as np
 import torch
 
-from .base import Extractor, Features, to_gray
+from .base import Extractor, Features, image_key, to_gray
 from .wheels import load_wheel_state
 
 MODELS = ("aliked-n16", "aliked-t16", "aliked-n32", "aliked-n16rot")
@@ -44,7 +42,7 @@ class ALIKEDExtractor(Extractor):
         self._cache = (None, None)  # (image digest, dense maps) of the last image, for `describe`
 
     def _dense(self, gray: np.ndarray):
-        key = (gray.shape, hashlib.blake2b(gray.tobytes(), digest_size=16).digest())
+        key = image_key(gray)
         if self._cache[0] != key:
             x = image_tensor(gray, self.device).expand(1, 3, *gray.shape)
             self._cache = (key, self.net.extract_dense_map(x))
@@ -59,8 +57,7 @@ class ALIKEDExtractor(Extractor):
         gray = to_gray(image)
         h, w = gray.shape
         if min(h, w) < 32:
-            feats = Features(np.zeros((0, 2), np.float32), np.zeros(0, np.float32),
-                             np.zeros((0, self.descriptor_dim), np.float32), (w, h))
+            feats = Features.empty(self.descriptor_dim, (w, h))
         else:
             feature_map, score_map = self._dense(gray)
             kpts, scores, _ = self.net.dkd(score_map)
@@ -68,11 +65,8 @@ class ALIKEDExtractor(Extractor):
             kn = kpts[0][order]
             desc = self.net.desc_head(feature_map, [kn])[0][0]
             px = (kn + 1) / 2 * kn.new_tensor([w - 1, h - 1])
-            feats = Features(px.cpu().numpy().astype(np.float32), scores[0][order].cpu().numpy().astype(np.float32),
-                             desc.cpu().numpy().astype(np.float32), (w, h))
-        if pad_to:
-            feats = self.pad(gray, feats, pad_to, rng or np.random.default_rng(0))
-        return feats
+            feats = Features.from_tensors(px, scores[0][order], desc, (w, h))
+        return self.padded(gray, feats, pad_to, rng)
 
     @torch.inference_mode()
     def describe(self, image, keypoints) -> np.ndarray:

@@ -22,6 +22,17 @@ class Features:
     def __len__(self) -> int:
         return len(self.keypoints)
 
+    @staticmethod
+    def empty(descriptor_dim: int, image_size: tuple[int, int]) -> "Features":
+        return Features(np.zeros((0, 2), np.float32), np.zeros(0, np.float32),
+                        np.zeros((0, descriptor_dim), np.float32), image_size)
+
+    @staticmethod
+    def from_tensors(keypoints, scores, descriptors, image_size: tuple[int, int]) -> "Features":
+        """From torch tensors (any device or dtype) to float32 numpy."""
+        as_np = lambda t: t.detach().float().cpu().numpy().astype(np.float32)  # noqa: E731
+        return Features(as_np(keypoints), as_np(scores), as_np(descriptors), image_size)
+
     def scaled(self, sx: float, sy: float, image_size: tuple[int, int]) -> "Features":
         """The same features with keypoints mapped to another resolution (e.g. back to the original image).
         Pixel centres sit at integer coordinates (OpenCV, hloc), hence the half-pixel shift."""
@@ -41,6 +52,10 @@ class Extractor:
     def describe(self, image: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
         """Descriptors [K, D] computed at given keypoints (used for random padding keypoints)."""
         raise NotImplementedError
+
+    def padded(self, image: np.ndarray, feats: Features, pad_to: int | None, rng: np.random.Generator | None) -> Features:
+        """`feats` padded to `pad_to` keypoints (when given), with `rng` or a fixed seed."""
+        return self.pad(image, feats, pad_to, rng or np.random.default_rng(0)) if pad_to else feats
 
     def pad(self, image: np.ndarray, feats: Features, target: int, rng: np.random.Generator) -> Features:
         """Pad to `target` keypoints with random locations (score 0) described at those points, so batches stack."""
@@ -73,3 +88,10 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     if gray.dtype != np.uint8:
         gray = np.clip(gray, 0, 255).astype(np.uint8)
     return np.ascontiguousarray(gray)
+
+
+def image_key(gray: np.ndarray) -> tuple:
+    """A cache key of an image's content: the dense maps of the last image are reused by `describe`."""
+    import hashlib
+
+    return gray.shape, hashlib.blake2b(gray.tobytes(), digest_size=16).digest()

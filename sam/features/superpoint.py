@@ -11,7 +11,6 @@ downloaded.
 """
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .base import Extractor, Features, to_gray
+from .base import Extractor, Features, image_key, to_gray
 from ..io.weights import torch_load_tensors
 
 CELL = 8           # output stride of the encoder
@@ -172,7 +171,7 @@ class SuperPointExtractor(Extractor):
 
     @torch.inference_mode()
     def _forward(self, gray: np.ndarray):
-        key = (gray.shape, hashlib.blake2b(gray.tobytes(), digest_size=16).digest())
+        key = image_key(gray)
         if self._cache[0] != key:
             x = torch.from_numpy(gray).to(self.device, torch.float32)[None, None] / 255.0
             self._cache = (key, self.net(x))
@@ -183,18 +182,14 @@ class SuperPointExtractor(Extractor):
         gray = to_gray(image)
         h, w = gray.shape
         if min(h, w) < CELL:
-            feats = Features(np.zeros((0, 2), np.float32), np.zeros(0, np.float32),
-                             np.zeros((0, self.descriptor_dim), np.float32), (w, h))
+            feats = Features.empty(self.descriptor_dim, (w, h))
         else:
             semi, desc = self._forward(gray)
             scores = simple_nms(dense_scores(semi), self.nms_radius)[0]
             kpts, s = select_keypoints(scores, self.keypoint_threshold, self.remove_borders, self.max_keypoints)
             d = sample_descriptors(kpts, desc)
-            feats = Features(kpts.cpu().numpy().astype(np.float32), s.cpu().numpy().astype(np.float32),
-                             d.cpu().numpy().astype(np.float32), (w, h))
-        if pad_to:
-            feats = self.pad(gray, feats, pad_to, rng or np.random.default_rng(0))
-        return feats
+            feats = Features.from_tensors(kpts, s, d, (w, h))
+        return self.padded(gray, feats, pad_to, rng)
 
     @torch.inference_mode()
     def describe(self, image, keypoints) -> np.ndarray:

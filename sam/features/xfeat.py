@@ -5,13 +5,11 @@ CPU-fast choice (tens of ms per VGA image) but not rotation invariant: weak beyo
 """
 from __future__ import annotations
 
-import hashlib
-
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .base import Extractor, Features, to_gray
+from .base import Extractor, Features, image_key, to_gray
 from .wheels import load_wheel_state
 
 
@@ -41,16 +39,11 @@ class XFeatExtractor(Extractor):
         h, w = gray.shape
         out = self.xfeat.detectAndCompute(self._tensor(gray))[0] if min(h, w) >= 32 else None
         if out is None or len(out["keypoints"]) == 0:
-            feats = Features(np.zeros((0, 2), np.float32), np.zeros(0, np.float32),
-                             np.zeros((0, self.descriptor_dim), np.float32), (w, h))
+            feats = Features.empty(self.descriptor_dim, (w, h))
         else:
             s = out["scores"].float()
-            feats = Features(out["keypoints"].cpu().numpy().astype(np.float32),
-                             (s / s.max().clamp(min=1e-8)).cpu().numpy().astype(np.float32),
-                             out["descriptors"].cpu().numpy().astype(np.float32), (w, h))
-        if pad_to:
-            feats = self.pad(gray, feats, pad_to, rng or np.random.default_rng(0))
-        return feats
+            feats = Features.from_tensors(out["keypoints"], s / s.max().clamp(min=1e-8), out["descriptors"], (w, h))
+        return self.padded(gray, feats, pad_to, rng)
 
     @torch.inference_mode()
     def describe(self, image, keypoints) -> np.ndarray:
@@ -59,7 +52,7 @@ class XFeatExtractor(Extractor):
         h, w = gray.shape
         if len(keypoints) == 0 or min(h, w) < 32:
             return np.zeros((len(keypoints), self.descriptor_dim), np.float32)
-        key = (gray.shape, hashlib.blake2b(gray.tobytes(), digest_size=16).digest())
+        key = image_key(gray)
         if self._cache[0] != key:
             x, rh, rw = self.xfeat._preprocess_tensor(self._tensor(gray))
             M1, _, _ = self.xfeat.net(x)
