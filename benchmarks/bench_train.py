@@ -1,9 +1,14 @@
-"""Training throughput (pairs/s) at 512 keypoints for the paper config and the CPU recipe.
+"""Training throughput (pairs/s) at 512 keypoints for the paper config and the CPU recipes, per code path:
+
+- reference: log-space Sinkhorn (`model.train_sinkhorn_mode=log`), fp32 -- the code of earlier releases;
+- fast: exp-domain Sinkhorn (the default; the reference's gradients, tests/test_fast_paths.py), fp32;
+- fast + bf16: the same under bf16 autocast of the network (`train.bf16`), where the CPU has AMX/AVX512-BF16.
 
     python benchmarks/bench_train.py [--steps 4] [--batch-size 8] [--keypoints 512] [--threads N]
 
-Random keypoints and descriptors with ground truth from a known permutation (the data values do not
-change the cost); one optimizer step = forward + loss + backward + AdamW, as in `samcli train`.
+Random keypoints and descriptors with ground truth from a known permutation, at the recipe's own score scale
+(nn_init's alpha puts most exp() arguments into underflow, as a trained model does); one optimizer step =
+forward + loss + backward + AdamW, as in `samcli train`. Median step of `--steps` after one warm-up step.
 """
 from __future__ import annotations
 
@@ -15,6 +20,7 @@ import torch
 
 from sam import SAM
 from sam.config import load_config
+from sam.precision import cpu_has_fast_bf16
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -33,14 +39,19 @@ def batch(B, K, dim, seed=0):
     return {"image0": img(), "image1": img()}, {"gt_matches0": gt0, "gt_matches1": gt1}
 
 
-def pairs_per_second(conf: dict, steps: int, B: int, K: int) -> float:
-    model = SAM(conf).train()
+PATHS = {"reference": ("log", False), "fast": ("exp", False), "fast + bf16": ("exp", True)}
+
+
+def pairs_per_second(conf: dict, steps: int, B: int, K: int, path: str = "fast") -> float:
+    mode, bf16 = PATHS[path]
+    model = SAM({**conf, "train_sinkhorn_mode": mode}).train()
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
     data, gt = batch(B, K, conf["input_dim"])
     times = []
     for i in range(steps + 1):  # the first step warms up allocators
         t = time.perf_counter()
-        loss = model.loss(model(data), gt)["total"].mean()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            loss = model.loss(model(data), gt)["total"].mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -58,12 +69,18 @@ def main():
     if a.threads:
         torch.set_num_threads(a.threads)
     recipes = {"paper (configs/homography.yaml)": load_config(ROOT / "configs/homography.yaml")["model"],
-               "CPU recipe (configs/cpu.yaml)": load_config(ROOT / "configs/cpu.yaml")["model"]}
-    print(f"| recipe | params | pairs/s (batch {a.batch_size}, {a.keypoints} keypoints, {torch.get_num_threads()} threads) |")
-    print("|---|---|---|")
+               "CPU recipe (configs/cpu.yaml)": load_config(ROOT / "configs/cpu.yaml")["model"],
+               "CPU recipe, ALIKED (configs/cpu_aliked.yaml)": load_config(ROOT / "configs/cpu_aliked.yaml")["model"]}
+    paths = [p for p in PATHS if "bf16" not in p or cpu_has_fast_bf16()]
+    print(f"pairs/s, batch {a.batch_size}, {a.keypoints} keypoints, {torch.get_num_threads()} threads, "
+          f"bf16 {'available' if cpu_has_fast_bf16() else 'not available'} on this CPU")
+    print("| recipe | params | " + " | ".join(paths) + " | fast / reference |")
+    print("|---|---|" + "---|" * len(paths) + "---|")
     for name, conf in recipes.items():
         n = sum(p.numel() for p in SAM(conf).parameters())
-        print(f"| {name} | {n / 1e6:.2f}M | {pairs_per_second(conf, a.steps, a.batch_size, a.keypoints):.2f} |", flush=True)
+        speeds = [pairs_per_second(conf, a.steps, a.batch_size, a.keypoints, p) for p in paths]
+        print(f"| {name} | {n / 1e6:.2f}M | " + " | ".join(f"{v:.2f}" for v in speeds)
+              + f" | x{max(speeds[1:]) / speeds[0]:.2f} |", flush=True)
 
 
 if __name__ == "__main__":

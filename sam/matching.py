@@ -14,6 +14,7 @@ import torch
 from .features import Features, build_extractor, to_gray
 from .io.images import decode_image, resize_long_side
 from .io.weights import DEFAULT_WEIGHTS, load_model
+from .model.matcher import filter_matches
 
 MAX_IMAGE_SIDE = 2000  # larger images are downscaled (with a notice) before feature extraction
 
@@ -162,8 +163,9 @@ class Matcher:
         return feats.scaled(W / w / scale, H / h / scale, (W, H))
 
     @torch.inference_mode()
-    def match_features(self, f0: Features, f1: Features) -> dict:
-        """Model output for one pair (batch of 1), numpy arrays."""
+    def match_features(self, f0: Features, f1: Features, match_threshold: float | None = None) -> dict:
+        """Model output for one pair (batch of 1), numpy arrays. match_threshold: SAM's θ for this call
+        (default: the model's), applied to the same assignment; the model itself is never changed."""
         def pack(f: Features):
             return {"keypoints": torch.from_numpy(f.keypoints)[None].float().to(self.device),
                     "descriptors": torch.from_numpy(f.descriptors)[None].float().to(self.device),
@@ -176,10 +178,13 @@ class Matcher:
             return {"matches0": out["matches0"][0].cpu().numpy(), "matching_scores0": out["matching_scores0"][0].cpu().numpy(),
                     "groups0": np.zeros(len(f0), np.int64), "groups1": np.zeros(len(f1), np.int64)}
         out = self.model(data)
+        if match_threshold is not None:
+            out["matches0"], _, out["matching_scores0"], _ = filter_matches(out["log_assignment"], float(match_threshold))
         return {k: out[k][0].cpu().numpy() for k in ("matches0", "matching_scores0", "groups0", "groups1")}
 
     def match(self, image0, image1, resize: int | None = None, ransac: str = "homography",
-              ransac_threshold: float | None = None, original_sizes=(None, None)) -> MatchResult:
+              ransac_threshold: float | None = None, original_sizes=(None, None),
+              match_threshold: float | None = None) -> MatchResult:
         """Match two images (paths or arrays). Keypoints and matches come back in original pixels;
         `original_sizes` ((W, H) or None per image) for arrays decoded at reduced size (decode_image)."""
         timings, notices = {}, []
@@ -200,7 +205,7 @@ class Matcher:
             if len(f) == 0:
                 notices.append(f"no keypoints found in image {i}: nothing to match")
         t = time.perf_counter()
-        out = self.match_features(f0, f1)
+        out = self.match_features(f0, f1, match_threshold)
         timings["matching"] = time.perf_counter() - t
         result = MatchResult(f0.keypoints, f1.keypoints, out["matches0"].astype(np.int64),
                              out["matching_scores0"].astype(np.float32), out["groups0"].astype(np.int64),

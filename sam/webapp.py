@@ -60,7 +60,6 @@ footer {display: none !important;}
 
 _MATCHERS: dict[tuple, Matcher] = {}
 _MATCHERS_LOCK = threading.Lock()
-_RUN_LOCK = threading.Lock()  # the match threshold lives in the cached model's conf
 _OUT_DIR: Path | None = None
 
 
@@ -142,11 +141,9 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     try:
         matcher = get_matcher(weights or DEFAULT_WEIGHTS, max_keypoints, matcher_name,
                               None if features == "auto" else features)
-        with _RUN_LOCK:
-            if matcher.model is not None:
-                matcher.model.conf["match_threshold"] = match_threshold
-            result = matcher.match(img0, img1, resize if resize >= 16 else None, ransac,
-                                   ransac_threshold if ransac != "none" else None, original_sizes=(size0, size1))
+        result = matcher.match(img0, img1, resize if resize >= 16 else None, ransac,
+                               ransac_threshold if ransac != "none" else None, original_sizes=(size0, size1),
+                               match_threshold=match_threshold if matcher.model is not None else None)
     except (ValueError, FileNotFoundError) as e:
         raise gr.Error(str(e).splitlines()[0]) from e
     notices = list(result.notices)

@@ -120,6 +120,18 @@ def test_handler_runs_the_pretrained_peer_on_its_own_features(weights):
         run_match(str(IMG0), str(IMG1), weights=weights, matcher="LightGlue (pretrained)", features="xfeat")
 
 
+def test_threshold_is_a_per_call_argument_not_a_model_change(weights):
+    """θ of one request never changes the cached model that the next request shares."""
+    matcher = get_matcher(weights, 256)
+    before = dict(matcher.model.conf)
+    _, _, strict, _ = run_match(str(IMG0), str(IMG1), 256, 0.95, "none", 3.0, 0, "npz", weights)
+    assert matcher.model.conf == before
+    _, _, default, _ = run_match(str(IMG0), str(IMG1), 256, before["match_threshold"], "none", 3.0, 0, "npz", weights)
+    _, _, strict_again, _ = run_match(str(IMG0), str(IMG1), 256, 0.95, "none", 3.0, 0, "npz", weights)
+    assert strict["matches"] < default["matches"] and strict_again["matches"] == strict["matches"]
+    assert matcher.model.conf == before
+
+
 def test_matchers_are_cached_by_weights_and_keypoints(weights):
     assert get_matcher(weights, 256) is get_matcher(str(weights), 256)
     assert get_matcher(weights, 128) is not get_matcher(weights, 256)
