@@ -1,6 +1,7 @@
-"""Release a trained model: a run's safetensors (or the uniform average of several runs' weights of one
-architecture, e.g. two stages of one training: --average-with) to the shipped path, with the θ chosen on
-the validation split and a description of how it was made in the metadata.
+"""Release a trained model: a run's safetensors or checkpoint_*.pt (or the uniform average of several weights
+of one architecture, e.g. two stages of one training or the last checkpoints of one run: --average-with) to
+the shipped path, with the θ chosen on the validation split and a description of how it was made in the
+metadata. A checkpoint's features are read from the run's training data (config data.train).
 
     python tools/release_weights.py runs/cpu_ft/model.safetensors [--average-with runs/stage1/model.safetensors] \
         --out weights/sam_sift.safetensors --match-threshold 0.2 --threshold-from "val sweep (tools/eval_shipped.sh)" \
@@ -11,7 +12,26 @@ from __future__ import annotations
 import argparse
 import json
 
+from pathlib import Path
+
 from sam.io.weights import load_model, save_weights
+
+
+def load_any(path, match_threshold=None):
+    """SAM in eval mode from a released safetensors or a training checkpoint_*.pt (tensors-only load)."""
+    if Path(path).suffix != ".pt":
+        return load_model(path, match_threshold=match_threshold)
+    from sam.data.pairs import PairDataset
+    from sam.model import SAM
+    from sam.train.checkpoint import load_checkpoint
+
+    ckpt = load_checkpoint(path)
+    conf = {**ckpt["config"]["model"], **({"match_threshold": match_threshold} if match_threshold is not None else {})}
+    model = SAM(conf).eval()
+    model.load_state_dict(ckpt["model"])
+    features = str(PairDataset(ckpt["config"]["data"]["train"]).attrs.get("features", "rootsift"))
+    model.weights_meta = {"step": json.dumps(int(ckpt["step"])), "features": json.dumps(features)}
+    return model
 
 
 def main():
@@ -24,10 +44,10 @@ def main():
     ap.add_argument("--recipe", required=True)
     ap.add_argument("--data", required=True)
     a = ap.parse_args()
-    model = load_model(a.weights, match_threshold=a.match_threshold)
+    model = load_any(a.weights, a.match_threshold)
     meta = model.weights_meta
     if a.average_with:
-        states = [model.state_dict()] + [load_model(w).state_dict() for w in a.average_with]
+        states = [model.state_dict()] + [load_any(w).state_dict() for w in a.average_with]
         # integer buffers (BatchNorm's num_batches_tracked) are kept from the first file
         model.load_state_dict({k: sum(s[k] for s in states) / len(states) if v.is_floating_point() else v
                                for k, v in states[0].items()})

@@ -390,7 +390,7 @@ def format_report(report: dict) -> str:
              f"of GEMM = achieved FLOP/s over the GEMM's, by wall time and by CPU time.", "",
              "| matcher | keypoints | median ms | CPU ms | matches | GFLOP | GFLOP/s | of GEMM | of GEMM (CPU) | peak RSS MB | forward peak MB |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
-    names = {"sam": "SAM (paper config, dtype auto)", "sam_fp32": "SAM (paper config, fp32)", "superglue": "SuperGlue-style ref.",
+    names = {"sam": "SAM (dtype auto)", "sam_fp32": "SAM (fp32)", "superglue": "SuperGlue-style ref.",
              "sam_ref": "SAM, reference path", "lightglue": "LightGlue-ALIKED (adaptive, pretrained)",
              "lightglue_full": "LightGlue-ALIKED (full depth, pretrained)"}
     for r in report["rows"]:
