@@ -47,7 +47,7 @@ DEFAULT_CONFIG = {
         "val_every": 500,
         "checkpoint_every": 100,
         "num_threads": None,     # torch intra-op threads (None: torch's default)
-        "bf16": False,           # autocast of the network: auto (bf16 on AMX/AVX512-BF16 CPUs and CUDA) | true | false
+        "bf16": "auto",          # autocast of the network: auto (bf16 on AMX/AVX512-BF16 CPUs and CUDA) | true | false
         "compile": False,        # torch.compile (CUDA)
         "device": "auto",
         "log_samples": False,    # each rank writes the sample indices it trained on (DDP checks)
