@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from .features import Features, build_extractor, to_gray
+from .features.base import pair_input
 from .io.images import decode_image, resize_long_side
 from .io.weights import DEFAULT_WEIGHTS, load_model
 from .model.matcher import filter_matches
@@ -166,13 +167,7 @@ class Matcher:
     def match_features(self, f0: Features, f1: Features, match_threshold: float | None = None) -> dict:
         """Model output for one pair (batch of 1), numpy arrays. match_threshold: SAM's θ for this call
         (default: the model's), applied to the same assignment; the model itself is never changed."""
-        def pack(f: Features):
-            return {"keypoints": torch.from_numpy(f.keypoints)[None].float().to(self.device),
-                    "descriptors": torch.from_numpy(f.descriptors)[None].float().to(self.device),
-                    "scores": torch.from_numpy(f.scores)[None].float().to(self.device),
-                    "image_size": torch.tensor([f.image_size], dtype=torch.float32, device=self.device)}
-
-        data = {"image0": pack(f0), "image1": pack(f1)}
+        data = pair_input(f0, f1, self.device)
         if self.model is None:  # a peer or an NN rule: no groups
             out = self.peer(data)
             return {"matches0": out["matches0"][0].cpu().numpy(), "matching_scores0": out["matching_scores0"][0].cpu().numpy(),

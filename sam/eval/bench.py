@@ -71,15 +71,12 @@ def graf_pair(num_keypoints: int) -> dict:
     size is reached) on assets/graf1.png and graf3.png, the pair LightGlue's timings are quoted on."""
     from ..features.aliked import ALIKEDExtractor
 
-    ex = ALIKEDExtractor(num_keypoints, detection_threshold=0.0)
-    out = {}
-    for i, name in enumerate(("graf1.png", "graf3.png")):
-        import cv2
+    import cv2
 
-        f = ex.extract(cv2.imread(str(ASSETS / name), cv2.IMREAD_GRAYSCALE))
-        out[f"image{i}"] = {"keypoints": torch.from_numpy(f.keypoints)[None], "descriptors": torch.from_numpy(f.descriptors)[None],
-                            "scores": torch.from_numpy(f.scores)[None], "image_size": torch.tensor([f.image_size], dtype=torch.float32)}
-    return out
+    from ..features.base import pair_input
+
+    ex = ALIKEDExtractor(num_keypoints, detection_threshold=0.0)
+    return pair_input(*(ex.extract(cv2.imread(str(ASSETS / n), cv2.IMREAD_GRAYSCALE)) for n in ("graf1.png", "graf3.png")))
 
 
 class _PeerTimed(torch.nn.Module):

@@ -14,9 +14,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from ..features import Features
+from ..features.base import pair_input
 from ..geometry import homography_corner_error
 from ..io.images import read_image, resize_long_side
 from .homography import estimate_homography
@@ -105,13 +105,7 @@ def match_features(matcher, f0: Features, f1: Features) -> np.ndarray:
     if len(f0) == 0 or len(f1) == 0:
         return np.full(len(f0), -1, np.int64)
 
-    def pack(f: Features):
-        return {"keypoints": torch.from_numpy(f.keypoints)[None].float(),
-                "descriptors": torch.from_numpy(f.descriptors)[None].float(),
-                "scores": torch.from_numpy(f.scores)[None].float(),
-                "image_size": torch.tensor([f.image_size], dtype=torch.float32)}
-
-    return matcher({"image0": pack(f0), "image1": pack(f1)})["matches0"][0].numpy().astype(np.int64)
+    return matcher(pair_input(f0, f1))["matches0"][0].numpy().astype(np.int64)
 
 
 def summarize_hpatches(per_pair: list[dict], thresholds=MMA_THRESHOLDS, auc_thresholds=AUC_THRESHOLDS) -> dict:

@@ -19,6 +19,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
+from ..features.base import pair_input
 from .metrics import approximate_auc, pose_auc
 
 THRESHOLDS = (5, 10, 20)
@@ -280,18 +281,6 @@ def megadepth_samples(index, root=None, resize: int | None = 960, max_pairs: int
 
 
 # ---------------------------------------------------------------- the evaluation
-def _model_input(f0, f1) -> dict:
-    import torch
-
-    def pack(f):
-        return {"keypoints": torch.from_numpy(np.asarray(f.keypoints, np.float32))[None],
-                "descriptors": torch.from_numpy(np.asarray(f.descriptors, np.float32))[None],
-                "scores": torch.from_numpy(np.asarray(f.scores, np.float32))[None],
-                "image_size": torch.tensor([f.image_size], dtype=torch.float32)}
-
-    return {"image0": pack(f0), "image1": pack(f1)}
-
-
 def evaluate_pose(samples, matcher, extractor, threshold_px: float = 1.0, confidence: float = 0.99999,
                   method: str = "ransac", progress=None) -> tuple[list[dict], dict]:
     """Run `matcher` (sam.eval.baselines.EvalMatcher) on features of `extractor` over the samples.
@@ -315,7 +304,7 @@ def evaluate_pose(samples, matcher, extractor, threshold_px: float = 1.0, confid
         f0, f1 = features(s.name0, s.image0), features(s.name1, s.image1)
         timings["features"] += time.perf_counter() - t
         t = time.perf_counter()
-        matches0 = matcher(_model_input(f0, f1))["matches0"][0].cpu().numpy()
+        matches0 = matcher(pair_input(f0, f1))["matches0"][0].cpu().numpy()
         timings["matching"] += time.perf_counter() - t
         t = time.perf_counter()
         rec = evaluate_pose_pair(f0.keypoints, f1.keypoints, matches0, s.K0, s.K1, s.T_0to1, threshold_px,

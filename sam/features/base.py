@@ -95,3 +95,16 @@ def image_key(gray: np.ndarray) -> tuple:
     import hashlib
 
     return gray.shape, hashlib.blake2b(gray.tobytes(), digest_size=16).digest()
+
+
+def pair_input(f0: Features, f1: Features, device="cpu") -> dict:
+    """The matcher input {"image0", "image1"} of one pair: keypoints [1, M, 2], descriptors [1, M, D],
+    scores [1, M], image_size [1, 2] (W, H), float32 tensors on `device`."""
+    import torch
+
+    def image(f: Features) -> dict:
+        as_t = lambda a: torch.from_numpy(np.asarray(a, np.float32))[None].to(device)  # noqa: E731
+        return {"keypoints": as_t(f.keypoints), "descriptors": as_t(f.descriptors), "scores": as_t(f.scores),
+                "image_size": torch.tensor([f.image_size], dtype=torch.float32, device=device)}
+
+    return {"image0": image(f0), "image1": image(f1)}
