@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .base import Extractor, Features, image_key, to_gray
+from .base import Features, NetworkExtractor, image_key, to_gray
 from .wheels import load_wheel_state
 
 MODELS = ("aliked-n16", "aliked-t16", "aliked-n32", "aliked-n16rot")
@@ -20,7 +20,7 @@ def image_tensor(gray: np.ndarray, device) -> torch.Tensor:
     return torch.from_numpy(gray).to(device, torch.float32)[None, None] / 255.0
 
 
-class ALIKEDExtractor(Extractor):
+class ALIKEDExtractor(NetworkExtractor):
     """Top-K ALIKED keypoints (x, y) in pixels of the given image (pixel centres at integers), their scores
     in [0, 1] and L2-normalised 128-d descriptors, strongest first."""
 
@@ -56,7 +56,7 @@ class ALIKEDExtractor(Extractor):
     def extract(self, image, pad_to=None, rng=None) -> Features:
         gray = to_gray(image)
         h, w = gray.shape
-        if min(h, w) < 32:
+        if min(h, w) < self.min_side:
             feats = Features.empty(self.descriptor_dim, (w, h))
         else:
             feature_map, score_map = self._dense(gray)
@@ -68,12 +68,7 @@ class ALIKEDExtractor(Extractor):
             feats = Features.from_tensors(px, scores[0][order], desc, (w, h))
         return self.padded(gray, feats, pad_to, rng)
 
-    @torch.inference_mode()
-    def describe(self, image, keypoints) -> np.ndarray:
-        gray = to_gray(image)
+    def _describe(self, gray, keypoints):
         h, w = gray.shape
-        if len(keypoints) == 0 or min(h, w) < 32:
-            return np.zeros((len(keypoints), self.descriptor_dim), np.float32)
         feature_map, _ = self._dense(gray)
-        kn = self._normalised(torch.as_tensor(np.asarray(keypoints, np.float32), device=self.device), w, h)
-        return self.net.desc_head(feature_map, [kn])[0][0].cpu().numpy().astype(np.float32)
+        return self.net.desc_head(feature_map, [self._normalised(keypoints, w, h)])[0][0]

@@ -75,6 +75,27 @@ class Extractor:
         )
 
 
+
+class NetworkExtractor(Extractor):
+    """A learned extractor (SuperPoint, ALIKED, XFeat): `describe` answers zeros for no keypoints or images
+    smaller than `min_side` pixels, and otherwise samples the network's dense map in `_describe(gray, keypoints)`
+    (keypoints [K, 2] float32 on `self.device` -> descriptors [K, D] tensor)."""
+
+    min_side = 32
+
+    def describe(self, image: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
+        import torch
+
+        gray = to_gray(image)
+        if len(keypoints) == 0 or min(gray.shape) < self.min_side:
+            return np.zeros((len(keypoints), self.descriptor_dim), np.float32)
+        with torch.inference_mode():
+            kpts = torch.as_tensor(np.asarray(keypoints, np.float32), device=self.device)
+            return self._describe(gray, kpts).float().cpu().numpy().astype(np.float32)
+
+    def _describe(self, gray: np.ndarray, keypoints):
+        raise NotImplementedError
+
 def to_gray(image: np.ndarray) -> np.ndarray:
     """uint8 grayscale view of a gray, BGR or BGRA image."""
     import cv2

@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .base import Extractor, Features, image_key, to_gray
+from .base import Features, NetworkExtractor, image_key, to_gray
 from ..io.weights import torch_load_tensors
 
 CELL = 8           # output stride of the encoder
@@ -149,7 +149,7 @@ def load_superpoint_state(path) -> dict:
     return state
 
 
-class SuperPointExtractor(Extractor):
+class SuperPointExtractor(NetworkExtractor):
     """SuperPoint keypoints and 256-d descriptors for the `Extractor` interface.
 
     Keypoints are (x, y) in pixels of the given image (integer pixel positions of the score map),
@@ -158,6 +158,7 @@ class SuperPointExtractor(Extractor):
 
     name = "superpoint"
     descriptor_dim = DESCRIPTOR_DIM
+    min_side = CELL
 
     def __init__(self, weights_path, max_keypoints: int = 1024, nms_radius: int = 4, keypoint_threshold: float = 0.005,
                  remove_borders: int = 4, device: str = "cpu"):
@@ -181,7 +182,7 @@ class SuperPointExtractor(Extractor):
     def extract(self, image, pad_to=None, rng=None) -> Features:
         gray = to_gray(image)
         h, w = gray.shape
-        if min(h, w) < CELL:
+        if min(h, w) < self.min_side:
             feats = Features.empty(self.descriptor_dim, (w, h))
         else:
             semi, desc = self._forward(gray)
@@ -191,11 +192,5 @@ class SuperPointExtractor(Extractor):
             feats = Features.from_tensors(kpts, s, d, (w, h))
         return self.padded(gray, feats, pad_to, rng)
 
-    @torch.inference_mode()
-    def describe(self, image, keypoints) -> np.ndarray:
-        gray = to_gray(image)
-        if len(keypoints) == 0 or min(gray.shape) < CELL:
-            return np.zeros((len(keypoints), self.descriptor_dim), np.float32)
-        _, desc = self._forward(gray)
-        kpts = torch.as_tensor(np.asarray(keypoints, np.float32), device=self.device)
-        return sample_descriptors(kpts, desc).cpu().numpy().astype(np.float32)
+    def _describe(self, gray, keypoints):
+        return sample_descriptors(keypoints, self._forward(gray)[1])

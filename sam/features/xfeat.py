@@ -5,15 +5,14 @@ CPU-fast choice (tens of ms per VGA image) but not rotation invariant: weak beyo
 """
 from __future__ import annotations
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .base import Extractor, Features, image_key, to_gray
+from .base import Features, NetworkExtractor, image_key, to_gray
 from .wheels import load_wheel_state
 
 
-class XFeatExtractor(Extractor):
+class XFeatExtractor(NetworkExtractor):
     """Top-K XFeat keypoints (x, y) in pixels of the given image, scores (heatmap x reliability, scaled to
     [0, 1] by the strongest) and L2-normalised 64-d descriptors, strongest first."""
 
@@ -37,7 +36,7 @@ class XFeatExtractor(Extractor):
     def extract(self, image, pad_to=None, rng=None) -> Features:
         gray = to_gray(image)
         h, w = gray.shape
-        out = self.xfeat.detectAndCompute(self._tensor(gray))[0] if min(h, w) >= 32 else None
+        out = self.xfeat.detectAndCompute(self._tensor(gray))[0] if min(h, w) >= self.min_side else None
         if out is None or len(out["keypoints"]) == 0:
             feats = Features.empty(self.descriptor_dim, (w, h))
         else:
@@ -45,20 +44,14 @@ class XFeatExtractor(Extractor):
             feats = Features.from_tensors(out["keypoints"], s / s.max().clamp(min=1e-8), out["descriptors"], (w, h))
         return self.padded(gray, feats, pad_to, rng)
 
-    @torch.inference_mode()
-    def describe(self, image, keypoints) -> np.ndarray:
+    def _describe(self, gray, kp):
         """Descriptors sampled from the dense map as `detectAndCompute` samples its keypoints."""
-        gray = to_gray(image)
-        h, w = gray.shape
-        if len(keypoints) == 0 or min(h, w) < 32:
-            return np.zeros((len(keypoints), self.descriptor_dim), np.float32)
         key = image_key(gray)
         if self._cache[0] != key:
             x, rh, rw = self.xfeat._preprocess_tensor(self._tensor(gray))
             M1, _, _ = self.xfeat.net(x)
             self._cache = (key, (F.normalize(M1, dim=1), rh, rw, x.shape[-2:]))
         M1, rh, rw, (H1, W1) = self._cache[1]
-        kp = torch.as_tensor(np.asarray(keypoints, np.float32), device=self.device)
         kp = (kp + 0.5) / kp.new_tensor([rw, rh]) - 0.5  # input pixels -> pixels of the resized image
         feats = self.xfeat.interpolator(M1, kp[None], H=H1, W=W1)
-        return F.normalize(feats, dim=-1)[0].cpu().numpy().astype(np.float32)
+        return F.normalize(feats, dim=-1)[0]
