@@ -7,6 +7,7 @@ from pathlib import Path
 
 import yaml
 
+from .data.views import default_conf as recombine_default_conf
 from .model.matcher import default_conf as model_default_conf
 
 DEFAULT_CONFIG = {
@@ -17,6 +18,7 @@ DEFAULT_CONFIG = {
         "max_train_pairs": None,
         "val_pairs": 200,        # pairs used for the periodic validation
         "mask_padding": False,   # hide the random padding keypoints (score 0) from the model and the loss
+        "recombine": dict(recombine_default_conf),  # train on every two views of a photo (sam.data.views)
         "format": "pairs",       # pairs (h5 of `prepare homography`) | megadepth (index of `prepare megadepth`)
         "megadepth": {           # options of data.format megadepth (sam.data.build_dataset)
             "root": None,        # dataset root (default: the one stored in the index)

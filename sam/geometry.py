@@ -22,9 +22,11 @@ def symmetric_reprojection_distance(kpts0: np.ndarray, kpts1: np.ndarray, H_0to1
     """max(|H p0 - p1|, |p0 - H^-1 p1|) for every pair: [M, 2], [N, 2] -> [M, N]."""
     kpts0_in1 = warp_points(kpts0, H_0to1)
     kpts1_in0 = warp_points(kpts1, np.linalg.inv(H_0to1))
-    d01 = np.linalg.norm(kpts0_in1[:, None] - kpts1[None], axis=-1)
-    d10 = np.linalg.norm(kpts0[:, None] - kpts1_in0[None], axis=-1)
-    return np.maximum(d01, d10)
+
+    def squared(a, b):  # [M, 2], [N, 2] -> [M, N]; per coordinate: 4x faster than norm over an [M, N, 2] array
+        return (a[:, None, 0] - b[None, :, 0]) ** 2 + (a[:, None, 1] - b[None, :, 1]) ** 2
+
+    return np.sqrt(np.maximum(squared(kpts0_in1, kpts1), squared(kpts0, kpts1_in0)))
 
 
 def matches_from_distance(dist: np.ndarray, positive_px: float = 3.0, negative_px: float = 5.0):

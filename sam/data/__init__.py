@@ -4,16 +4,24 @@ from __future__ import annotations
 DATA_FORMATS = ("pairs", "megadepth")
 
 
-def build_dataset(path, cfg: dict, max_pairs: int | None = None):
+def build_dataset(path, cfg: dict, max_pairs: int | None = None, recombine: bool = False):
     """The dataset at `path` in the format named by cfg["data"]["format"] (default "pairs").
 
-    pairs: sam.data.pairs.PairDataset (h5 pair file). megadepth: sam.data.megadepth.MegaDepthDataset over an
-    index, with the options of cfg["data"]["megadepth"] (root, long_side, num_keypoints, features, cache,
+    pairs: sam.data.pairs.PairDataset (h5 pair file), or with `recombine` (the training set when
+    cfg["data"]["recombine"]["enabled"]) sam.data.views.ViewPairDataset: every two views of a photo.
+    megadepth: sam.data.megadepth.MegaDepthDataset over an index, with the options of cfg["data"]["megadepth"] (root, long_side, num_keypoints, features, cache,
     superpoint_weights). Both expose `.attrs` with "features" and "descriptor_dim" and return items that
     `sam.data.pairs.collate` stacks.
     """
     data_cfg = cfg.get("data", {})
     fmt = data_cfg.get("format") or "pairs"
+    if recombine and fmt != "pairs":
+        raise ValueError("data.recombine needs data.format pairs (homography pair files)")
+    if recombine:
+        from .views import ViewPairDataset
+
+        rc = data_cfg.get("recombine") or {}
+        return ViewPairDataset(path, max_pairs, rc.get("min_overlap", 0.25), rc.get("max_scale_change", 2.2))
     if fmt == "pairs":
         from .pairs import PairDataset
 

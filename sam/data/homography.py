@@ -129,7 +129,7 @@ def make_pair(photo_gray: np.ndarray, cfg: HomographyConfig, extractor, num_keyp
     f1 = extractor.extract(img1, pad_to=num_keypoints, rng=rng)
     gt0, gt1 = ground_truth(f0.keypoints, f1.keypoints, H_0to1, cfg.positive_px, cfg.negative_px)
     return {
-        "image0": img0, "image1": img1, "H_0to1": H_0to1.astype(np.float64),
+        "image0": img0, "image1": img1, "H_0to1": H_0to1.astype(np.float64), "H_src0": H0, "H_src1": H1,
         "keypoints0": f0.keypoints, "keypoints1": f1.keypoints,
         "scores0": f0.scores, "scores1": f1.scores,
         "descriptors0": f0.descriptors, "descriptors1": f1.descriptors,

@@ -2,6 +2,7 @@
 
 h5 schema (version 1): root attrs `schema_version`, `features`, `num_keypoints`, `descriptor_dim`,
 `sampler` (JSON), `seed`, `split`; one group `/pairs/<id>` per pair with datasets `H_0to1` (3,3),
+`H_src0/1` (3,3: source photo at SOURCE_LONG_SIDE -> view; older files lack them, sam.data.views redraws them),
 `keypoints0/1` (K,2), `scores0/1` (K,), `descriptors0/1` (K,D) float16, `gt_matches0/1` (K,) int
 (-1 unmatched, -2 ignored), optional `image0/1` (H,W) uint8, and attr `source` (the photo's path).
 """
@@ -59,6 +60,13 @@ def split_by_source(images: list[Path], val_fraction: float, seed: int):
     return train, val
 
 
+def source_size(w: int, h: int) -> tuple[int, int]:
+    """(W, H) at which a W x H photo is sampled: downscaled to SOURCE_LONG_SIDE (the sampler's geometry is in
+    these pixels)."""
+    s = min(1.0, SOURCE_LONG_SIDE / max(h, w))
+    return (round(w * s), round(h * s)) if s < 1.0 else (w, h)
+
+
 _WORKER = {}
 
 
@@ -88,10 +96,9 @@ def _load_photo(path: str):
         except ImageError:
             img = None
         if img is not None:
-            h, w = img.shape
-            s = min(1.0, SOURCE_LONG_SIDE / max(h, w))
-            if s < 1.0:
-                img = cv2.resize(img, (round(w * s), round(h * s)), interpolation=cv2.INTER_AREA)
+            size = source_size(img.shape[1], img.shape[0])
+            if size != (img.shape[1], img.shape[0]):
+                img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
             if min(img.shape) < 64:
                 img = None
         if len(cache) >= 2:
@@ -131,7 +138,7 @@ def _make_one(task):
 
 
 def _write_pair(group: h5py.Group, pair: dict, source: str, store_images: bool):
-    for key in ("H_0to1", "keypoints0", "keypoints1", "scores0", "scores1", "gt_matches0", "gt_matches1"):
+    for key in ("H_0to1", "H_src0", "H_src1", "keypoints0", "keypoints1", "scores0", "scores1", "gt_matches0", "gt_matches1"):
         group.create_dataset(key, data=pair[key])
     for key in ("descriptors0", "descriptors1"):
         group.create_dataset(key, data=pair[key].astype(np.float16))

@@ -174,7 +174,8 @@ class Trainer:
         dev = tc["device"]
         self.device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if dev == "auto" else dev)
         torch.manual_seed(tc["seed"] + self.rank)
-        self.train_set = build_dataset(cfg["data"]["train"], cfg, cfg["data"]["max_train_pairs"])
+        self.train_set = build_dataset(cfg["data"]["train"], cfg, cfg["data"]["max_train_pairs"],
+                                       recombine=cfg["data"]["recombine"]["enabled"])
         self.val_set = build_dataset(cfg["data"]["val"], cfg) if cfg["data"]["val"] else None
         if tc["teacher_weight"] and "teacher" not in self.train_set.attrs:
             raise ValueError(f"train.teacher_weight needs teacher labels: {cfg['data']['train']} has none "
