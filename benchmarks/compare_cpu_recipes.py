@@ -75,7 +75,7 @@ def main():
         steps = max(1, math.floor(pps * a.budget_min * 60 / cfg["train"]["batch_size"]))
         cfg = recipe_config(name, a.train, steps)
         print(f"{name}: {pps:.2f} pairs/s -> {steps} steps in {a.budget_min:g} min", flush=True)
-        resume = (rdir / "checkpoint_last.pt").is_file()
+        resume = (rdir / "checkpoint_last.safetensors").is_file()
         Trainer(cfg, rdir, resume=resume, quiet=True, overwrite=not resume).run()
         report = evaluate_homography(a.val, build_matcher("sam", rdir / "model.safetensors"), batch_size=8)
         s = report["summary"]

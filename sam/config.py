@@ -31,7 +31,7 @@ DEFAULT_CONFIG = {
     },
     "train": {
         "seed": 0,
-        "init_weights": None,    # start from these weights (SAM safetensors or a checkpoint_*.pt): fine-tuning
+        "init_weights": None,    # start from these weights (SAM safetensors or a run's checkpoint_*.safetensors): fine-tuning
         "epochs": 10,
         "max_steps": None,       # stop early (the schedule still spans `epochs`, unless schedule_steps)
         "schedule_steps": None,  # length of the lr schedule in steps (default: epochs * steps per epoch)

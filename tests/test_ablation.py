@@ -8,6 +8,7 @@ from typer.testing import CliRunner
 
 from eval_fixtures import make_pairs
 from sam.eval import ablation as abl
+from sam.train.checkpoint import load_checkpoint
 from samcli.main import app
 
 runner = CliRunner()
@@ -103,7 +104,7 @@ def test_unfinished_variant_resumes(data, tmp_path, monkeypatch):
     monkeypatch.setattr(Trainer, "train_step", crash_at_step_2)
     with pytest.raises(RuntimeError, match="power cut"):
         abl.run_ablation(acfg, train, val, out, budget_steps=3, only=["learnable_tokens"], log=lambda m: None)
-    ckpt = torch.load(out / "learnable_tokens" / "checkpoint_last.pt", weights_only=True)
+    ckpt = load_checkpoint(out / "learnable_tokens" / "checkpoint_last.safetensors")
     assert ckpt["step"] == 2 and not (out / "learnable_tokens" / "result.json").exists()
 
     monkeypatch.setattr(Trainer, "train_step", original)

@@ -144,8 +144,9 @@ def files(tmp_path_factory):
     for name in ("x.png", "y.jpg"):
         (d / "badimgs" / name).write_bytes(png[:100])
     (d / "ckpt_run").mkdir()
-    with open(d / "ckpt_run" / "checkpoint_last.pt", "wb") as fh:
-        pickle.dump({"step": Exploit(f["marker"])}, fh)
+    for name in ("checkpoint_last.pt", "checkpoint_last.safetensors"):  # an old-style one, and one under the new name
+        with open(d / "ckpt_run" / name, "wb") as fh:
+            pickle.dump({"step": Exploit(f["marker"])}, fh)
     return f
 
 
@@ -343,8 +344,10 @@ def test_pickles_never_run(files, tmp_path):
 
     with pytest.raises(ValueError):
         load_superpoint_state(files["w_exploit"])
-    with pytest.raises(ValueError, match="unreadable checkpoint"):
+    with pytest.raises(ValueError, match="pickled checkpoint of an older version: convert it once"):
         load_checkpoint(files["dir"] / "ckpt_run" / "checkpoint_last.pt")
+    with pytest.raises(ValueError, match="unreadable checkpoint .* pickle"):
+        load_checkpoint(files["dir"] / "ckpt_run" / "checkpoint_last.safetensors")
     assert not files["marker"].exists()
 
 

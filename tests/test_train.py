@@ -10,12 +10,14 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+import safetensors.torch
 import torch
 from typer.testing import CliRunner
 
 from sam import SAM
 from sam.config import load_config, parse_override
 from sam.io.weights import load_model
+from sam.train.checkpoint import load_checkpoint
 from samcli.main import app
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,7 +39,8 @@ def test_run_directory_contents(tiny_pairs, tmp_path):
                                  "--out", str(tmp_path / "run"), "--max-steps", "6", "--quiet"])
     assert r.exit_code == 0, r.output
     run = tmp_path / "run"
-    for name in ("config.yaml", "metrics.jsonl", "checkpoint_last.pt", "checkpoint_best.pt", "model.safetensors", "curves.png"):
+    for name in ("config.yaml", "metrics.jsonl", "checkpoint_last.safetensors", "checkpoint_best.safetensors",
+                 "model.safetensors", "curves.png"):
         assert (run / name).is_file(), name
     records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in records if "loss" in r] == list(range(1, 7))
@@ -45,8 +48,8 @@ def test_run_directory_contents(tiny_pairs, tmp_path):
     assert any({"precision", "recall", "f1"} <= set(r) for r in records)
     model = load_model(run / "model.safetensors")
     assert model.conf["descriptor_dim"] == 32 and not model.training
-    ckpt = torch.load(run / "checkpoint_last.pt", weights_only=True)
-    assert ckpt["step"] == 6
+    ckpt = load_checkpoint(run / "checkpoint_last.safetensors")
+    assert ckpt["step"] == 6 and ckpt["config"]["train"]["max_steps"] == 6
     # an existing run is not overwritten by accident
     r = CliRunner().invoke(app, ["train", "--config", str(TINY), "--data", str(train), "--out", str(run), "--quiet"])
     assert r.exit_code == 1 and "--resume" in r.output
@@ -61,7 +64,7 @@ def test_init_weights_starts_from_given_weights(tiny_pairs, tmp_path):
     start = load_model(first / "model.safetensors").state_dict()
     fresh = SAM(load_config(TINY)["model"]).state_dict()
     assert any(not torch.equal(start[k], fresh[k]) for k in start)  # trained weights differ from an init
-    for i, source in enumerate([first / "model.safetensors", first / "checkpoint_last.pt"]):
+    for i, source in enumerate([first / "model.safetensors", first / "checkpoint_last.safetensors"]):
         run = tmp_path / f"ft{i}"
         # lr 0: AdamW changes nothing, so the run's weights are exactly the ones it started from
         r = CliRunner().invoke(app, base + ["--out", str(run), "--max-steps", "1", "--set", f"train.init_weights={source}",
@@ -105,19 +108,43 @@ def test_checkpoint_write_failure_keeps_last_good(tiny_pairs, tmp_path, monkeypa
     run = tmp_path / "run"
     assert CliRunner().invoke(app, ["train", "--config", str(TINY), "--data", str(train), "--out", str(run),
                                     "--max-steps", "2", "--quiet"]).exit_code == 0
-    good = torch.load(run / "checkpoint_last.pt", weights_only=True)["step"]
+    good = load_checkpoint(run / "checkpoint_last.safetensors")["step"]
 
-    def broken_save(obj, f, *a, **k):
+    def broken_save(tensors, f, *a, **k):
         Path(f).write_bytes(b"partial")
         raise OSError("disk full")
 
-    monkeypatch.setattr(checkpoint.torch, "save", broken_save)
+    monkeypatch.setattr(safetensors.torch, "save_file", broken_save)
     with pytest.raises(OSError):
-        checkpoint.save_checkpoint(run / "checkpoint_last.pt", torch.nn.Linear(1, 1), torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=1),
+        checkpoint.save_checkpoint(run / "checkpoint_last.safetensors", torch.nn.Linear(1, 1), torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=1),
                                    torch.optim.lr_scheduler.LambdaLR(torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=1), lambda s: 1), 99, 0.0, {})
     monkeypatch.undo()
-    assert torch.load(run / "checkpoint_last.pt", weights_only=True)["step"] == good
-    assert not list(run.glob(".checkpoint_last.pt.tmp*"))
+    assert load_checkpoint(run / "checkpoint_last.safetensors")["step"] == good
+    assert not list(run.glob(".checkpoint_last.safetensors.tmp*"))
+
+
+def test_legacy_pickled_checkpoint_converts_to_an_equal_safetensors_one(tiny_pairs, tmp_path):
+    """tools/convert_checkpoint.py: an old checkpoint_last.pt (torch.save of the same dict) becomes a
+    checkpoint that --resume continues from, with every tensor and setting unchanged."""
+    train, val = tiny_pairs
+    run = tmp_path / "run"
+    assert CliRunner().invoke(app, ["train", "--config", str(TINY), "--data", str(train), "--out", str(run),
+                                    "--max-steps", "2", "--quiet"]).exit_code == 0
+    state = load_checkpoint(run / "checkpoint_last.safetensors")
+    (run / "checkpoint_last.safetensors").unlink()
+    torch.save(state, run / "checkpoint_last.pt")
+    r = subprocess.run([sys.executable, str(ROOT / "tools" / "convert_checkpoint.py"), str(run / "checkpoint_last.pt"),
+                        "--remove"], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    back = load_checkpoint(run / "checkpoint_last.safetensors")
+    assert not (run / "checkpoint_last.pt").exists()
+    assert back["step"] == 2 and back["config"] == state["config"] and back["scheduler"] == state["scheduler"]
+    assert all(torch.equal(back["model"][k], v) for k, v in state["model"].items())
+    for i, entries in state["optimizer"]["state"].items():
+        assert all(torch.equal(back["optimizer"]["state"][i][k], v) for k, v in entries.items())
+    r = CliRunner().invoke(app, ["train", "--config", str(TINY), "--data", str(train), "--out", str(run),
+                                 "--max-steps", "3", "--quiet", "--resume"])
+    assert r.exit_code == 0, r.output
 
 
 def test_non_finite_batch_is_skipped(tiny_pairs, tmp_path):

@@ -1,4 +1,4 @@
-"""Release a trained model: a run's safetensors or checkpoint_*.pt (or the uniform average of several weights
+"""Release a trained model: a run's model or checkpoint_*.safetensors (or the uniform average of several weights
 of one architecture, e.g. two stages of one training or the last checkpoints of one run: --average-with) to
 the shipped path, with the θ chosen on the validation split and a description of how it was made in the
 metadata. A checkpoint's features are read from the run's training data (config data.train).
@@ -15,15 +15,15 @@ import json
 from pathlib import Path
 
 from sam.io.weights import load_model, save_weights
+from sam.train.checkpoint import is_checkpoint, load_checkpoint
 
 
 def load_any(path, match_threshold=None):
-    """SAM in eval mode from a released safetensors or a training checkpoint_*.pt (tensors-only load)."""
-    if Path(path).suffix != ".pt":
+    """SAM in eval mode from a released safetensors or a training checkpoint."""
+    if not is_checkpoint(path):
         return load_model(path, match_threshold=match_threshold)
     from sam.data.pairs import PairDataset
     from sam.model import SAM
-    from sam.train.checkpoint import load_checkpoint
 
     ckpt = load_checkpoint(path)
     conf = {**ckpt["config"]["model"], **({"match_threshold": match_threshold} if match_threshold is not None else {})}

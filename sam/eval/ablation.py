@@ -4,7 +4,7 @@ each on the validation pairs with the homography evaluation, and lay the results
 Run layout: OUT/<variant>/ is a `sam.train.loop.Trainer` run directory plus `ablation_spec.json` (the
 resolved settings), `eval_homography.json` (the full evaluation) and `result.json` (written last: its
 presence marks the variant finished). OUT/ablation.json gathers every variant and the tables.
-Re-running skips finished variants and resumes unfinished ones from their `checkpoint_last.pt`.
+Re-running skips finished variants and resumes unfinished ones from their `checkpoint_last.safetensors`.
 """
 from __future__ import annotations
 
@@ -122,7 +122,7 @@ def run_variant(name: str, acfg: dict, train_data, val_data, out, quiet: bool = 
             raise ValueError(f"{vdir} was run with other settings: use another --out, or delete {vdir} to redo it")
         log(f"{name}: finished earlier, skipped")
         return {**result, "status": "skipped"}
-    resume = (vdir / "checkpoint_last.pt").is_file()
+    resume = (vdir / "checkpoint_last.safetensors").is_file()
     if resume:
         _check_spec(vdir, fp, "was started")
     save_report({"variant": name, "fingerprint": fp, "overrides": VARIANTS[name][0], "config": cfg,

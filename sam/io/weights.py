@@ -23,27 +23,34 @@ def save_weights(model, path, extra: dict | None = None) -> None:
         save_file(state, str(tmp), metadata=meta)
 
 
-def read_weights(path) -> tuple[dict, dict]:
-    """(state_dict, metadata) of a SAM safetensors file; ValueError for anything else."""
+def read_safetensors(path) -> tuple[dict, dict]:
+    """(tensors, metadata) of a safetensors file; ValueError, in one line, for a pickle or anything else."""
     from safetensors import safe_open
 
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"weights not found: {path}")
+        raise FileNotFoundError(f"not found: {path}")
     with open(path, "rb") as f:
         head = f.read(9)
     # safetensors: 8-byte little-endian header length, then the JSON header
     n = int.from_bytes(head[:8], "little") if len(head) == 9 else 0
     if not (head[8:9] == b"{" and 0 < n <= path.stat().st_size - 8):
         if head[:2] == b"PK" or (head[:1] == b"\x80" and head[1:2] in (b"\x02", b"\x03", b"\x04", b"\x05")):
-            raise ValueError(f"{path} is a pickle/torch checkpoint: only safetensors weights are loaded")
+            raise ValueError(f"{path} is a pickle/torch checkpoint: only safetensors files are loaded")
         raise ValueError(f"corrupt or unreadable safetensors file: {path}")
     try:
         with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
-            state = {k: f.get_tensor(k) for k in f.keys()}
+            return {k: f.get_tensor(k) for k in f.keys()}, f.metadata() or {}
     except Exception as e:  # safetensors raises its own error types for corrupt headers
         raise ValueError(f"corrupt or unreadable safetensors file: {path}") from e
+
+
+def read_weights(path) -> tuple[dict, dict]:
+    """(state_dict, metadata) of a SAM safetensors file; ValueError for anything else."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"weights not found: {path}")
+    state, meta = read_safetensors(path)
     if meta.get("format") != FORMAT or "config" not in meta:
         raise ValueError(f"{path} holds no SAM model (missing '{FORMAT}' metadata)")
     return state, meta

@@ -1,6 +1,6 @@
 """The training loop: config-driven, exact resume, optional DDP. Used by `samcli train` and ablations.
 
-A run directory holds config.yaml, metrics.jsonl, checkpoint_last.pt / checkpoint_best.pt,
+A run directory holds config.yaml, metrics.jsonl, checkpoint_last.safetensors / checkpoint_best.safetensors (sam.train.checkpoint),
 model.safetensors (the final weights) and curves.png.
 """
 from __future__ import annotations
@@ -24,7 +24,7 @@ from ..model import SAM
 from ..model.losses import distillation_loss
 from ..precision import autocast_dtype
 from . import distributed as dist_utils
-from .checkpoint import load_checkpoint, save_checkpoint
+from .checkpoint import is_checkpoint, load_checkpoint, save_checkpoint
 
 
 def lr_factor(step: int, warmup: int, total: int, schedule: str, min_ratio: float) -> float:
@@ -138,7 +138,7 @@ def initial_weights(path, model) -> dict:
     """The state dict of `train.init_weights` (SAM safetensors or a training checkpoint), checked against
     `model`'s tensor names and shapes so that a mismatch is one clear error, not torch's list."""
     path = Path(path)
-    if path.suffix == ".pt":
+    if path.suffix == ".pt" or is_checkpoint(path):
         state = load_checkpoint(path)["model"]
     else:
         state = read_weights(path)[0]
@@ -153,9 +153,11 @@ class Trainer:
         self.out = Path(out_dir)
         self.quiet = quiet
         self.rank, self.world = dist_utils.init_distributed()
-        last = self.out / "checkpoint_last.pt"
+        last = self.out / "checkpoint_last.safetensors"
         self.start_step, self.best_f1, ckpt = 0, -1.0, None
         if resume:
+            if not last.is_file() and last.with_suffix(".pt").is_file():
+                load_checkpoint(last.with_suffix(".pt"))  # raises: how to convert an older version's checkpoint
             if not last.is_file():
                 raise FileNotFoundError(f"nothing to resume: {last} does not exist")
             ckpt = load_checkpoint(last)
@@ -229,9 +231,9 @@ class Trainer:
     def _checkpoint(self, step: int, best: bool = False):
         if not dist_utils.is_main(self.rank):
             return
-        save_checkpoint(self.out / "checkpoint_last.pt", self.model, self.optimizer, self.scheduler, step, self.best_f1, self.cfg)
+        save_checkpoint(self.out / "checkpoint_last.safetensors", self.model, self.optimizer, self.scheduler, step, self.best_f1, self.cfg)
         if best:
-            save_checkpoint(self.out / "checkpoint_best.pt", self.model, self.optimizer, self.scheduler, step, self.best_f1, self.cfg)
+            save_checkpoint(self.out / "checkpoint_best.safetensors", self.model, self.optimizer, self.scheduler, step, self.best_f1, self.cfg)
 
     def train_step(self, step: int) -> float | None:
         tc = self.cfg["train"]
@@ -309,7 +311,7 @@ class Trainer:
             if done % tc["checkpoint_every"] == 0 or done == self.stop_step or is_best:
                 self._checkpoint(done, best=is_best)
         if main:
-            best = self.out / "checkpoint_best.pt"
+            best = self.out / "checkpoint_best.safetensors"
             features = str(self.train_set.attrs.get("features", "rootsift"))
             save_weights(self.model, self.out / "model.safetensors", {"step": self.stop_step, "features": features})
             if best.is_file():  # the release candidate: the best validation F1
