@@ -36,7 +36,7 @@ DEFAULT_CONFIG = {
         "max_steps": None,       # stop early (the schedule still spans `epochs`, unless schedule_steps)
         "schedule_steps": None,  # length of the lr schedule in steps (default: epochs * steps per epoch)
         "batch_size": 8,
-        "optimizer": "adamw",
+        "optimizer": "adamw",    # adamw | adam (sam.train.loop.OPTIMIZERS); weight decay on matrices only
         "lr": 1.0e-4,
         "weight_decay": 0.01,
         "warmup_epochs": 1.0,

@@ -165,6 +165,18 @@ def test_non_finite_batch_is_skipped(tiny_pairs, tmp_path):
     assert all(torch.isfinite(p).all() for p in model.parameters())
 
 
+def test_optimizer_key_chooses_the_optimizer(tiny_pairs, tmp_path):
+    from sam.train.loop import Trainer
+
+    train, val = tiny_pairs
+    for name, cls in (("adamw", torch.optim.AdamW), ("adam", torch.optim.Adam)):
+        cfg = load_config(TINY, [f"data.train={train}", f"train.optimizer={name}"])
+        assert type(Trainer(cfg, tmp_path / name, quiet=True).optimizer) is cls
+    r = CliRunner().invoke(app, ["train", "--config", str(TINY), "--data", str(train), "--out", str(tmp_path / "x"),
+                                 "--quiet", "--set", "train.optimizer=lion"])
+    assert r.exit_code == 1 and "unknown train.optimizer 'lion'" in r.output and "Traceback" not in r.output
+
+
 def test_config_overrides():
     cfg = load_config(TINY, ["model.n_layers=3", "train.lr=0.5", "data.val_pairs=null"])
     assert cfg["model"]["n_layers"] == 3 and cfg["train"]["lr"] == 0.5 and cfg["data"]["val_pairs"] is None

@@ -27,6 +27,10 @@ from . import distributed as dist_utils
 from .checkpoint import is_checkpoint, load_checkpoint, save_checkpoint
 
 
+# adamw: decoupled weight decay (the paper's); adam: the same decay added to the gradient (L2)
+OPTIMIZERS = {"adamw": torch.optim.AdamW, "adam": torch.optim.Adam}
+
+
 def lr_factor(step: int, warmup: int, total: int, schedule: str, min_ratio: float) -> float:
     """Linear warm-up then cosine decay (or constant), as a multiple of the base learning rate."""
     if warmup > 0 and step < warmup:
@@ -194,8 +198,10 @@ class Trainer:
         self.model = SAM(cfg["model"]).to(self.device)
         params_decay = [p for n, p in self.model.named_parameters() if p.ndim >= 2]
         params_other = [p for n, p in self.model.named_parameters() if p.ndim < 2]
-        self.optimizer = torch.optim.AdamW([{"params": params_decay, "weight_decay": tc["weight_decay"]},
-                                            {"params": params_other, "weight_decay": 0.0}], lr=tc["lr"])
+        if tc["optimizer"] not in OPTIMIZERS:
+            raise ValueError(f"unknown train.optimizer '{tc['optimizer']}': choose one of {', '.join(OPTIMIZERS)}")
+        self.optimizer = OPTIMIZERS[tc["optimizer"]]([{"params": params_decay, "weight_decay": tc["weight_decay"]},
+                                                     {"params": params_other, "weight_decay": 0.0}], lr=tc["lr"])
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer, lambda s: lr_factor(s, warmup, self.total_steps, tc["schedule"], tc["min_lr_ratio"]))
         if ckpt is None and tc.get("init_weights"):
