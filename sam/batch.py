@@ -24,6 +24,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from .cancel import check_cancelled
 from .features import Features
 from .io import hloc
 from .io.images import decode_image
@@ -206,6 +207,7 @@ def match_pairs(pairs_path, image_dir, features_path, matches_path, matcher=None
     resized = 0
     try:
         for i, n in enumerate(need):
+            check_cancelled()
             notices: list = []
             image, size = decode_image(image_dir / n)  # huge images: decoded reduced, keypoints in original px
             feats = matcher.extract(image, resize, notices, size)
@@ -251,6 +253,7 @@ def match_pairs(pairs_path, image_dir, features_path, matches_path, matcher=None
                         written += 1
                 progress("matching", written, total)
             for start in range(0, len(jobs), batch_size):
+                check_cancelled()
                 chunk = jobs[start:start + batch_size]
                 feats = [(load(n0), load(n1)) for n0, n1 in chunk]
                 results = match_batch(model, feats, matcher.device)

@@ -9,6 +9,8 @@ import sys
 import typer
 from rich.console import Console
 
+from sam.cancel import Cancelled, cancel_requested, check_cancelled, request_cancel
+
 console = Console(stderr=False)
 err_console = Console(stderr=True)
 
@@ -16,8 +18,8 @@ err_console = Console(stderr=True)
 USER_ERRORS = (FileNotFoundError, FileExistsError, ValueError, KeyError, OSError, RuntimeError)
 
 
-class Terminated(BaseException):
-    """SIGTERM, raised in the main process so that `finally` blocks run (temporary files are removed)."""
+# SIGTERM, raised in the main process so that `finally` blocks run (temporary files are removed).
+Terminated = Cancelled
 
 
 def _on_sigterm(signum, frame):
@@ -25,6 +27,7 @@ def _on_sigterm(signum, frame):
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         os.kill(os.getpid(), signal.SIGTERM)
         return
+    request_cancel()  # if the exception below is swallowed, the loops and atomic writes still stop on the flag
     raise Terminated()
 
 
@@ -62,8 +65,13 @@ def user_errors(fn):
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:
-            return fn(*args, **kwargs)
+            result = fn(*args, **kwargs)
+            check_cancelled()  # a stop request whose exception was lost still ends as 'terminated', exit 143
+            return result
         except typer.Exit:
+            if cancel_requested():
+                err_console.print("terminated")
+                sys.exit(143)
             raise
         except KeyboardInterrupt:
             err_console.print("interrupted")

@@ -22,6 +22,7 @@ import h5py
 import numpy as np
 import torch
 
+from ..cancel import check_cancelled
 from ..features import build_extractor
 from ..io.atomic import atomic_output
 from ..io.images import ImageError, list_images, read_image
@@ -122,10 +123,14 @@ def _run(fn, tasks, init, workers, chunksize=8):
     """map fn over tasks in `workers` processes (or inline); yields results in order."""
     if workers > 1:
         with mp.get_context("fork").Pool(workers, initializer=_init_pool_worker, initargs=init) as pool:
-            yield from pool.imap(fn, tasks, chunksize=chunksize)
+            for result in pool.imap(fn, tasks, chunksize=chunksize):
+                check_cancelled()
+                yield result
     else:
         _init_worker(*init)
-        yield from map(fn, tasks)
+        for task in tasks:
+            check_cancelled()
+            yield fn(task)
 
 
 def _make_one(task):

@@ -7,6 +7,7 @@ import time
 import cv2
 import numpy as np
 
+from ..cancel import check_cancelled
 from ..geometry import homography_corner_error
 from .metrics import f1_score, homography_match_correctness, homography_match_counts, pose_auc, precision_recall
 
@@ -94,6 +95,7 @@ def evaluate_homography(data, matcher, batch_size: int = 8, max_pairs: int | Non
     per_pair, t_match = [], 0.0
     t0 = time.perf_counter()
     for start in range(0, n, batch_size):
+        check_cancelled()
         items = [dataset[i] for i in range(start, min(n, start + batch_size))]
         batch = collate(items)
         t = time.perf_counter()

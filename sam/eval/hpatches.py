@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..cancel import check_cancelled
 from ..features import Features
 from ..features.base import pair_input
 from ..geometry import homography_corner_error
@@ -136,6 +137,7 @@ def evaluate_hpatches(root, matcher, extractor, resize: int | None = None, exclu
         notices.append(f"matching {extractor.name} features with weights trained on {matcher.features}")
     per_pair, t_match, t0 = [], 0.0, time.perf_counter()
     for seq in seqs:
+        check_cancelled()
         f1 = extract(extractor, _image_path(seq, 1), resize)
         for k in range(2, 7):
             H = read_homography(seq / f"H_1_{k}")

@@ -19,6 +19,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
+from ..cancel import check_cancelled
 from ..features.base import pair_input
 from .metrics import approximate_auc, pose_auc
 
@@ -300,6 +301,7 @@ def evaluate_pose(samples, matcher, extractor, threshold_px: float = 1.0, confid
         return memo[key]
 
     for s in samples:
+        check_cancelled()
         t = time.perf_counter()
         f0, f1 = features(s.name0, s.image0), features(s.name1, s.image1)
         timings["features"] += time.perf_counter() - t

@@ -9,6 +9,8 @@ import contextlib
 import os
 from pathlib import Path
 
+from ..cancel import check_cancelled
+
 
 def temporary_path(path) -> Path:
     path = Path(path)
@@ -50,6 +52,7 @@ def atomic_output(path):
     tmp = temporary_path(path)
     try:
         yield tmp
+        check_cancelled()  # a stopped job commits nothing more
         os.replace(tmp, path)
     finally:
         if tmp.exists():

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..cancel import check_cancelled
 from ..config import dump_config
 from ..data import build_dataset
 from ..data.pairs import collate, ignore_padding, to_model_input
@@ -286,6 +287,7 @@ class Trainer:
                                              self.device, self.cfg["data"].get("mask_padding", False))})
             t_last = time.time()
         for step in range(self.start_step, self.stop_step):
+            check_cancelled()  # between steps: the last checkpoint stays the resume point
             loss = self.train_step(step)
             done = step + 1
             if loss is None:
