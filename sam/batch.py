@@ -27,6 +27,7 @@ import torch
 from .cancel import check_cancelled
 from .features import Features
 from .io import hloc
+from .io.atomic import remove_stale_temporaries
 from .io.images import decode_image
 
 Progress = Callable[[str, int, int], None]  # (stage, done, total)
@@ -197,7 +198,7 @@ def match_pairs(pairs_path, image_dir, features_path, matches_path, matcher=None
     report.seconds["check"] = time.perf_counter() - t_start
 
     for path in (features_path, matches_path):
-        hloc.remove_stale_temporaries(path)
+        remove_stale_temporaries(path)
 
     # ---- 1. features, once per image
     t = time.perf_counter()

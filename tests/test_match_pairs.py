@@ -338,7 +338,7 @@ def test_kill_9_mid_write_leaves_valid_files(scene, tmp_path, which):
     proc = subprocess.run([sys.executable, "-c", KILL_SCRIPT, str(scene["pairs"]), str(scene["images"]), str(tmp_path),
                            str(scene["weights"]), which], env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == -9, proc.stderr
-    assert list(tmp_path.glob(f".{which}.partial-*")), "the kill should have hit a commit in progress"
+    assert list(tmp_path.glob(f".{which}.tmp-*")), "the kill should have hit a commit in progress"
     with h5py.File(tmp_path / which, "r") as f:  # the committed file is intact and holds only complete groups
         if which == "features.h5":
             names = sorted({n for p in PAIRS for n in p})
@@ -353,7 +353,7 @@ def test_kill_9_mid_write_leaves_valid_files(scene, tmp_path, which):
     r = cli(scene, tmp_path, "--batch-size", "2")
     assert r.exit_code == 0, r.output
     assert f"{done_pairs} already" in r.stdout
-    assert not list(tmp_path.glob(".*.partial-*")), "stale temporaries are removed"
+    assert not list(tmp_path.glob(".*.tmp-*")), "stale temporaries are removed"
     with h5py.File(tmp_path / "matches.h5", "r") as f:
         assert all(hloc.pair_name(*p) in f for p in PAIRS)
 

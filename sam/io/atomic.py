@@ -43,17 +43,40 @@ def remove_stale_temporaries(path) -> list[Path]:
     return removed
 
 
+def _fsync(path: Path) -> None:
+    """fsync a file or a directory (where the platform allows it)."""
+    try:
+        fd = os.open(str(path), os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
 @contextlib.contextmanager
-def atomic_output(path):
-    """Yield a temporary path next to `path`; rename it over `path` only when the block succeeds."""
+def atomic_output(path, durable: bool = False, commit_when_cancelled: bool = False):
+    """Yield a temporary path next to `path`; rename it over `path` only when the block succeeds.
+
+    durable: fsync the file before and its directory after the rename (survives a power cut, not only a kill).
+    commit_when_cancelled: commit even after a stop request (sam.cancel) — for incremental files whose every
+    commit holds only finished work (hloc.H5Committer); whole outputs of a stopped job are never committed."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(path)
     tmp = temporary_path(path)
     try:
         yield tmp
-        check_cancelled()  # a stopped job commits nothing more
+        if not commit_when_cancelled:
+            check_cancelled()
+        if durable:
+            _fsync(tmp)
         os.replace(tmp, path)
+        if durable:
+            _fsync(path.parent)
     finally:
         if tmp.exists():
             tmp.unlink()

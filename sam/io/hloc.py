@@ -13,7 +13,6 @@ file, removed by the next run), never a half-written group; a run resumes from t
 """
 from __future__ import annotations
 
-import os
 import shutil
 import time
 from dataclasses import dataclass
@@ -22,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..features.base import Features
+from .atomic import atomic_output
 
 REQUIRED_FEATURES = ("keypoints", "descriptors", "scores", "image_size")
 REQUIRED_MATCHES = ("matches0", "matching_scores0")
@@ -197,52 +197,7 @@ def invert_matches(matches0: np.ndarray, scores0: np.ndarray, n1: int) -> tuple[
     return m1, s1
 
 
-# ---------------------------------------------------------------- safe writing
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def _tmp_prefix(path: Path) -> str:
-    return f".{path.name}.partial-"
-
-
-def remove_stale_temporaries(path) -> list[Path]:
-    """Delete temporary files left next to `path` by runs that were killed (their process is gone)."""
-    path = Path(path)
-    removed = []
-    if not path.parent.is_dir():
-        return removed
-    prefix = _tmp_prefix(path)
-    for p in path.parent.glob(prefix + "*"):
-        try:
-            pid = int(p.name[len(prefix):])
-        except ValueError:
-            continue
-        if pid != os.getpid() and not _pid_alive(pid):
-            p.unlink(missing_ok=True)
-            removed.append(p)
-    return removed
-
-
-def _fsync_dir(directory: Path) -> None:
-    try:
-        fd = os.open(str(directory), os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
+# ---------------------------------------------------------------- safe writing (sam.io.atomic)
 def write_group(f, name: str, datasets: dict) -> None:
     """(Re)write the group `name` of an open file with the given arrays."""
     if name in f:
@@ -297,9 +252,9 @@ class H5Committer:
         if not self._buffer and not self._delete:
             return
         t = time.perf_counter()
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(_tmp_prefix(self.path) + str(os.getpid()))
-        try:
+        # Copy-on-write through the one crash-safe writer: a kill leaves the previous file (and a temporary that
+        # the next commit removes); every commit holds only finished groups, so it is made even when stopping.
+        with atomic_output(self.path, durable=True, commit_when_cancelled=True) as tmp:
             if self.path.exists():
                 shutil.copyfile(self.path, tmp)
                 mode = "a"
@@ -314,13 +269,6 @@ class H5Committer:
                         del f[name]
                 for name, datasets in self._buffer.items():
                     write_group(f, name, datasets)
-            with open(tmp, "rb+") as fh:
-                os.fsync(fh.fileno())
-            os.replace(tmp, self.path)
-            _fsync_dir(self.path.parent)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
         self._buffer.clear()
         self._delete.clear()
         self._bytes = 0
