@@ -239,7 +239,7 @@ def match_pairs(pairs_path, image_dir, features_path, matches_path, matcher=None
                 if name in cache:
                     cache.move_to_end(name)
                     return cache[name]
-                feats = cache[name] = hloc.read_features(ff, name)
+                feats = cache[name] = Features(**hloc.read_feature_arrays(ff, name))
                 if len(cache) > feature_cache:
                     cache.popitem(last=False)
                 return feats

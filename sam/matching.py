@@ -14,7 +14,8 @@ import torch
 from .features import Features, build_extractor, to_gray
 from .features.base import pair_input
 from .io.images import decode_image, resize_long_side
-from .io.weights import DEFAULT_WEIGHTS, load_model
+from .io.weights import DEFAULT_WEIGHTS
+from .model import load_sam
 from .model.matcher import filter_matches
 
 MAX_IMAGE_SIDE = 2000  # larger images are downscaled (with a notice) before feature extraction
@@ -125,11 +126,12 @@ class Matcher:
         self.device = device
         self.matcher_name = matcher
         self.model = self.peer = None
+        self.weights_meta: dict = {}  # of SAM weights: "features", "step", "recipe", ...
         if matcher == "sam":
             self.weights = Path(weights) if weights else DEFAULT_WEIGHTS
-            self.model = load_model(self.weights, device, match_threshold=threshold, sinkhorn_iterations=sinkhorn_iterations,
-                                    inference_dtype=dtype)
-            trained_on = json.loads(self.model.weights_meta.get("features", '"rootsift"'))
+            self.model, self.weights_meta = load_sam(self.weights, device, match_threshold=threshold,
+                                                     sinkhorn_iterations=sinkhorn_iterations, inference_dtype=dtype)
+            trained_on = self.weights_meta["features"]
             input_dim = self.model.conf["input_dim"]
         else:
             if weights is not None:

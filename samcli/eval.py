@@ -174,8 +174,8 @@ def efficiency(
 
     from sam.eval.efficiency import measure_efficiency
     from sam.eval.report import save_report
-    from sam.io.weights import DEFAULT_WEIGHTS, load_model
-    from sam.model import SAM
+    from sam.io.weights import DEFAULT_WEIGHTS
+    from sam.model import SAM, load_sam
 
     counts = list(keypoints) + list(more_keypoints or [])
     if any(n < 1 for n in counts):
@@ -183,7 +183,7 @@ def efficiency(
     if threads:
         torch.set_num_threads(threads)
     if weights is not None or DEFAULT_WEIGHTS.is_file():
-        model, label = load_model(weights or DEFAULT_WEIGHTS, device), str(weights or DEFAULT_WEIGHTS)
+        model, label = load_sam(weights or DEFAULT_WEIGHTS, device)[0], str(weights or DEFAULT_WEIGHTS)
     else:
         model, label = SAM(), "paper-size SAM (default config, random weights)"
         err_console.print("[yellow]notice:[/] no weights given and none shipped: timing the paper-size model with random weights")

@@ -31,7 +31,8 @@ from typer.testing import CliRunner
 from sam import SAM
 from sam.io.atomic import atomic_output, remove_stale_temporaries
 from sam.io.images import MAX_PIXELS, ImageError, decode_image, header_size, read_image
-from sam.io.weights import load_model, read_weights, save_weights
+from sam.io.weights import read_weights, save_weights
+from sam.model import load_sam
 from samcli.main import app
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -332,13 +333,13 @@ def test_safetensors_whose_header_length_looks_like_a_pickle_opcode(tmp_path):
     state, meta = read_weights(p)
     assert set(state) == {"x"} and len(meta["pad"]) == pad
     with pytest.raises(ValueError, match="do not fit"):  # read as safetensors, refused for its tensors only
-        load_model(p)
+        load_sam(p)
 
 
 def test_pickles_never_run(files, tmp_path):
     for path in (files["w_exploit"], files["w_pickle"], files["w_pt"]):
         with pytest.raises(ValueError, match="pickle"):
-            load_model(path)
+            load_sam(path)
     from sam.features.superpoint import load_superpoint_state
     from sam.train.checkpoint import load_checkpoint
 

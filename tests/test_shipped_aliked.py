@@ -8,7 +8,7 @@ import pytest
 from sam.eval.baselines import build_matcher
 from sam.eval.pair import evaluate_image_pair
 from sam.features import build_extractor
-from sam.io.weights import load_model
+from sam.model import load_sam
 
 ROOT = Path(__file__).resolve().parents[1]
 ASSETS, WEIGHTS = ROOT / "assets", ROOT / "weights" / "sam_aliked.safetensors"
@@ -26,8 +26,8 @@ def graf_rows():
 
 
 def test_weights_record_their_features():
-    model = load_model(WEIGHTS)
-    assert model.weights_meta["features"] == '"aliked"' and model.conf["input_dim"] == 128
+    model, meta = load_sam(WEIGHTS)
+    assert meta["features"] == "aliked" and model.conf["input_dim"] == 128
 
 
 def test_graf_standing_against_aliked_mutual_nn_and_lightglue(graf_rows):

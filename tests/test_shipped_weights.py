@@ -7,7 +7,8 @@ from typer.testing import CliRunner
 from sam.eval.baselines import build_matcher
 from sam.eval.pair import evaluate_image_pair
 from sam.features import build_extractor
-from sam.io.weights import DEFAULT_WEIGHTS, load_model
+from sam.io.weights import DEFAULT_WEIGHTS
+from sam.model import load_sam
 from samcli.main import app
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets"
@@ -15,9 +16,9 @@ pytestmark = pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped w
 
 
 def test_shipped_weights_load_with_their_config():
-    model = load_model()
+    model, meta = load_sam()
     assert model.conf["input_dim"] == 128 and not model.training
-    assert model.weights_meta["features"] == '"rootsift"'
+    assert meta["features"] == "rootsift"
 
 
 def test_graf_against_the_nn_baselines():

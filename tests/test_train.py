@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 
 from sam import SAM
 from sam.config import load_config, parse_override
-from sam.io.weights import load_model
+from sam.model import load_sam
 from sam.train.checkpoint import load_checkpoint
 from samcli.main import app
 
@@ -46,7 +46,7 @@ def test_run_directory_contents(tiny_pairs, tmp_path):
     assert [r["step"] for r in records if "loss" in r] == list(range(1, 7))
     assert all({"loss", "lr"} <= set(r) for r in records if "loss" in r)
     assert any({"precision", "recall", "f1"} <= set(r) for r in records)
-    model = load_model(run / "model.safetensors")
+    model = load_sam(run / "model.safetensors")[0]
     assert model.conf["descriptor_dim"] == 32 and not model.training
     ckpt = load_checkpoint(run / "checkpoint_last.safetensors")
     assert ckpt["step"] == 6 and ckpt["config"]["train"]["max_steps"] == 6
@@ -61,7 +61,7 @@ def test_init_weights_starts_from_given_weights(tiny_pairs, tmp_path):
     first = tmp_path / "first"
     base = ["train", "--config", str(TINY), "--data", str(train), "--quiet", "--set", "train.num_threads=1"]
     assert CliRunner().invoke(app, base + ["--out", str(first), "--max-steps", "3"]).exit_code == 0
-    start = load_model(first / "model.safetensors").state_dict()
+    start = load_sam(first / "model.safetensors")[0].state_dict()
     fresh = SAM(load_config(TINY)["model"]).state_dict()
     assert any(not torch.equal(start[k], fresh[k]) for k in start)  # trained weights differ from an init
     for i, source in enumerate([first / "model.safetensors", first / "checkpoint_last.safetensors"]):
@@ -70,7 +70,7 @@ def test_init_weights_starts_from_given_weights(tiny_pairs, tmp_path):
         r = CliRunner().invoke(app, base + ["--out", str(run), "--max-steps", "1", "--set", f"train.init_weights={source}",
                                             "--set", "train.lr=0.0"])
         assert r.exit_code == 0, r.output
-        got = load_model(run / "model.safetensors").state_dict()
+        got = load_sam(run / "model.safetensors")[0].state_dict()
         assert all(torch.equal(got[k], start[k]) for k in start if "running" not in k and "num_batches" not in k)
     r = CliRunner().invoke(app, base + ["--out", str(tmp_path / "bad"), "--max-steps", "1",
                                         "--set", f"train.init_weights={first / 'model.safetensors'}",
@@ -161,7 +161,7 @@ def test_non_finite_batch_is_skipped(tiny_pairs, tmp_path):
     assert r.exit_code == 0, r.output
     records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert any(rec.get("skipped") for rec in records)
-    model = load_model(tmp_path / "run" / "model.safetensors")
+    model = load_sam(tmp_path / "run" / "model.safetensors")[0]
     assert all(torch.isfinite(p).all() for p in model.parameters())
 
 

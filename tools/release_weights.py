@@ -14,14 +14,15 @@ import json
 
 from pathlib import Path
 
-from sam.io.weights import load_model, save_weights
+from sam.io.weights import save_weights
+from sam.model import load_sam
 from sam.train.checkpoint import is_checkpoint, load_checkpoint
 
 
 def load_any(path, match_threshold=None):
-    """SAM in eval mode from a released safetensors or a training checkpoint."""
+    """(SAM in eval mode, decoded metadata) from a released safetensors or a training checkpoint."""
     if not is_checkpoint(path):
-        return load_model(path, match_threshold=match_threshold)
+        return load_sam(path, match_threshold=match_threshold)
     from sam.data.pairs import PairDataset
     from sam.model import SAM
 
@@ -30,8 +31,7 @@ def load_any(path, match_threshold=None):
     model = SAM(conf).eval()
     model.load_state_dict(ckpt["model"])
     features = str(PairDataset(ckpt["config"]["data"]["train"]).attrs.get("features", "rootsift"))
-    model.weights_meta = {"step": json.dumps(int(ckpt["step"])), "features": json.dumps(features)}
-    return model
+    return model, {"step": int(ckpt["step"]), "features": features}
 
 
 def main():
@@ -44,14 +44,13 @@ def main():
     ap.add_argument("--recipe", required=True)
     ap.add_argument("--data", required=True)
     a = ap.parse_args()
-    model = load_any(a.weights, a.match_threshold)
-    meta = model.weights_meta
+    model, meta = load_any(a.weights, a.match_threshold)
     if a.average_with:
-        states = [model.state_dict()] + [load_any(w).state_dict() for w in a.average_with]
+        states = [model.state_dict()] + [load_any(w)[0].state_dict() for w in a.average_with]
         # integer buffers (BatchNorm's num_batches_tracked) are kept from the first file
         model.load_state_dict({k: sum(s[k] for s in states) / len(states) if v.is_floating_point() else v
                                for k, v in states[0].items()})
-    extra = {k: json.loads(v) for k, v in meta.items() if k not in ("format", "config")}
+    extra = {k: v for k, v in meta.items() if k not in ("format", "config")}
     extra.update(recipe=a.recipe, data=a.data, match_threshold_from=a.threshold_from)
     if a.average_with:
         extra["averaged_with"] = a.average_with

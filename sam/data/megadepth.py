@@ -472,13 +472,13 @@ class MegaDepthDataset:
 
     def _features(self, name: str, image: np.ndarray, scale):
         from ..features import Features
-        from ..io.hloc import feature_group_status, open_h5, read_features
+        from ..io.hloc import feature_group_status, open_h5, read_feature_arrays
 
         if self.cache and Path(self.cache).is_file():
             if self._cache_file is None:
                 self._cache_file = open_h5(self.cache)
             if feature_group_status(self._cache_file, name)[0]:
-                f = read_features(self._cache_file, name)
+                f = Features(**read_feature_arrays(self._cache_file, name))
                 kpts = (f.keypoints + 0.5) * np.array(scale, np.float32) - 0.5
                 return Features(kpts.astype(np.float32), f.scores, f.descriptors, (image.shape[1], image.shape[0]))
         return self.extractor.extract(image)

@@ -9,7 +9,6 @@ descriptors [B, M, D], scores [B, M], image_size [B, 2], optional mask [B, M]) a
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -115,7 +114,8 @@ def build_matcher(name: str, weights=None, device: str = "cpu", match_threshold:
     no weights. lightglue (adaptive, as shipped) / lightglue-full (every layer, no pruning) on ALIKED,
     xfeat-lighterglue on XFeat: the pretrained weights of the registry wheels (`match_threshold` sets
     their filter threshold)."""
-    from ..io.weights import DEFAULT_WEIGHTS, load_model
+    from ..io.weights import DEFAULT_WEIGHTS
+    from ..model import load_sam
 
     if name not in MATCHER_NAMES:
         raise ValueError(f"unknown matcher '{name}': choose one of {', '.join(MATCHER_NAMES)}")
@@ -144,12 +144,12 @@ def build_matcher(name: str, weights=None, device: str = "cpu", match_threshold:
     if not path.is_file():
         hint = "" if weights is not None else " (the shipped weights are missing: pass --weights W)"
         raise FileNotFoundError(f"weights not found: {path}{hint}")
-    model = load_model(path, device, match_threshold=match_threshold, sinkhorn_iterations=sinkhorn_iterations)
+    model, meta = load_sam(path, device, match_threshold=match_threshold, sinkhorn_iterations=sinkhorn_iterations)
     group_score = bool(model.conf["group_score"])
     if name == "sam-nogroup" and group_score:
         raise ValueError(f"{path} has group_score true: it is a full SAM model, use --matcher sam "
                          "(sam-nogroup needs weights trained with model.group_score=false)")
-    features = json.loads(model.weights_meta.get("features", '"rootsift"'))
+    features = meta["features"]
     info = {"weights": str(path), "group_score": group_score, "match_threshold": model.conf["match_threshold"],
             "sinkhorn_iterations": model.conf["sinkhorn_iterations"],
             "params": sum(p.numel() for p in model.parameters())}

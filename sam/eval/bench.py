@@ -106,9 +106,9 @@ def build_matcher(name: str, seed: int = 0, weights=None, input_dim: int | None 
         ref = {"sam": {}, "sam_fp32": {"inference_dtype": "float32"},
                "sam_ref": {"fast_inference": False, "sinkhorn_mode": "log", "inference_dtype": "float32"}}[name]
         if weights:
-            from ..io.weights import load_model
+            from ..model import load_sam
 
-            return load_model(weights, **ref)
+            return load_sam(weights, **ref)[0]
         return SAM(**ref, **({"input_dim": input_dim} if input_dim else {})).eval()
     if name in ("lightglue", "lightglue_full"):
         return _PeerTimed(adaptive=name == "lightglue").eval()

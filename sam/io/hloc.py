@@ -20,7 +20,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..features.base import Features
 from .atomic import atomic_output
 
 REQUIRED_FEATURES = ("keypoints", "descriptors", "scores", "image_size")
@@ -113,8 +112,8 @@ def root_attrs(path) -> dict:
 
 
 # ---------------------------------------------------------------- features.h5
-def features_to_datasets(feats: Features) -> dict:
-    """hloc datasets of one image: descriptors stored (D, N)."""
+def features_to_datasets(feats) -> dict:
+    """hloc datasets of one image (sam.features.Features or anything with its fields): descriptors stored (D, N)."""
     return {"keypoints": np.ascontiguousarray(feats.keypoints, np.float32).reshape(-1, 2),
             "descriptors": np.ascontiguousarray(np.asarray(feats.descriptors, np.float32).T),
             "scores": np.asarray(feats.scores, np.float32).reshape(-1),
@@ -136,15 +135,17 @@ def feature_group_status(f, name: str) -> tuple[bool, int | None, int | None]:
     return True, int(kp[0]), int(desc[0])
 
 
-def read_features(f, name: str) -> Features:
-    """Features of `name` from an open features.h5 (descriptors back to [N, D], float32)."""
+def read_feature_arrays(f, name: str) -> dict:
+    """The fields of sam.features.Features for `name` from an open features.h5 (descriptors back to [N, D],
+    float32): `Features(**read_feature_arrays(f, name))`."""
     valid, _, _ = feature_group_status(f, name)
     if not valid:
         raise H5FormatError(f"features of '{name}' in {f.filename} are missing or incomplete")
     g = f[name]
     size = np.asarray(g["image_size"][()]).reshape(2)
-    return Features(np.asarray(g["keypoints"][()], np.float32), np.asarray(g["scores"][()], np.float32),
-                    np.ascontiguousarray(np.asarray(g["descriptors"][()], np.float32).T), (int(size[0]), int(size[1])))
+    return {"keypoints": np.asarray(g["keypoints"][()], np.float32), "scores": np.asarray(g["scores"][()], np.float32),
+            "descriptors": np.ascontiguousarray(np.asarray(g["descriptors"][()], np.float32).T),
+            "image_size": (int(size[0]), int(size[1]))}
 
 
 # ---------------------------------------------------------------- matches.h5

@@ -1,5 +1,6 @@
 """Released weights: safetensors with the model config as JSON metadata. Nothing else is loaded:
-no pickles, so a weights file can never run code."""
+no pickles, so a weights file can never run code. File formats only: building a SAM from a file is
+sam.model.pretrained.load_sam."""
 from __future__ import annotations
 
 import json
@@ -67,36 +68,6 @@ def state_mismatch(state: dict, model) -> str | None:
     example = (missing or unexpected or reshaped)[0]
     return (f"{len(missing)} tensors missing, {len(unexpected)} unexpected, {len(reshaped)} of another shape "
             f"(e.g. '{example}')")
-
-
-def load_model(path=None, device="cpu", **overrides):
-    """A SAM model in eval mode from a safetensors file (default: the shipped SIFT weights).
-    `overrides` change inference-only keys such as match_threshold or sinkhorn_iterations."""
-    from ..model import SAM
-
-    path = path or DEFAULT_WEIGHTS
-    state, meta = read_weights(path)
-    try:
-        conf = json.loads(meta["config"])
-    except ValueError as e:
-        raise ValueError(f"{path}: the model config in its metadata is not valid JSON") from e
-    if not isinstance(conf, dict):
-        raise ValueError(f"{path}: the model config in its metadata is not a JSON object")
-    conf.pop("inference_dtype", None)  # a property of the machine, not of the weights: the default (auto) applies
-    conf.update({k: v for k, v in overrides.items() if v is not None})
-    try:
-        model = SAM(conf)
-    except Exception as e:  # unknown keys, impossible sizes (num_heads 0...): another model's file
-        raise ValueError(f"{path} holds no usable SAM config: {str(e).splitlines()[0]}") from e
-    mismatch = state_mismatch(state, model)
-    if mismatch:
-        raise ValueError(f"weights in {path} do not fit their config: {mismatch}")
-    try:
-        model.load_state_dict(state)
-    except RuntimeError as e:
-        raise ValueError(f"weights in {path} do not fit their config: {str(e).splitlines()[0]}") from e
-    model.weights_meta = meta
-    return model.to(device).eval()
 
 
 def torch_load_tensors(path):
