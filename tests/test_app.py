@@ -76,17 +76,33 @@ def test_handler_outputs_real_pictures_stats_and_file(weights):
     assert f"{stats['inliers']} homography inliers" in headline(stats)
 
 
-def test_handler_draws_with_the_library(weights):
-    """The pictures are exactly sam.viz's drawings of sam.matching's result (no second implementation)."""
-    from sam.io.images import read_image
-    from sam.viz import draw_groups, draw_matches
-
-    matches_pic, groups_pic, _, _ = run_match(str(IMG0), str(IMG1), 256, 0.2, "homography", 3.0, 0, "npz", weights)
-    img0, img1 = read_image(IMG0, grayscale=False), read_image(IMG1, grayscale=False)
-    matcher = get_matcher(weights, 256)
-    result = matcher.match(img0, img1, None, "homography", 3.0)
-    assert np.array_equal(matches_pic, cv2.cvtColor(draw_matches(img0, img1, result, PICTURE_HEIGHT), cv2.COLOR_BGR2RGB))
-    assert np.array_equal(groups_pic, cv2.cvtColor(draw_groups(img0, img1, result, PICTURE_HEIGHT), cv2.COLOR_BGR2RGB))
+def test_handler_draws_the_matches_it_reports(weights):
+    """Under a 28 px banner, the matches picture is the two images side by side at PICTURE_HEIGHT, changed only
+    near the lines between matched keypoints of the saved result: each line's midpoint is drawn over, and pixels
+    far from every line are the images themselves."""
+    matches_pic, _, stats, saved = run_match(str(IMG0), str(IMG1), 256, 0.2, "homography", 3.0, 0, "npz", weights)
+    img0, img1 = (cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB) for p in (IMG0, IMG1))
+    s0, s1 = PICTURE_HEIGHT / img0.shape[0], PICTURE_HEIGHT / img1.shape[0]
+    r0 = cv2.resize(img0, (round(img0.shape[1] * s0), PICTURE_HEIGHT), interpolation=cv2.INTER_AREA)
+    r1 = cv2.resize(img1, (round(img1.shape[1] * s1), PICTURE_HEIGHT), interpolation=cv2.INTER_AREA)
+    body = matches_pic[28:].astype(int)
+    assert body.shape[:2] == (PICTURE_HEIGHT, r0.shape[1] + 8 + r1.shape[1])
+    with np.load(saved) as z:
+        k0, k1, pairs = z["keypoints0"], z["keypoints1"], z["matches"]
+    assert len(pairs) == stats["matches"] > 0
+    near = np.zeros(body.shape[:2], np.uint8)
+    ox1 = r0.shape[1] + 8
+    for i, j in pairs:
+        p = tuple(int(v) for v in np.round(k0[i] * s0))
+        q = tuple(int(v) for v in np.round(k1[j] * s1 + (ox1, 0)))
+        cv2.line(near, p, q, 1, 9)
+        mid = (np.array(p) + q) // 2
+        if mid[0] < r0.shape[1] - 4:  # over image 0: the line changed that pixel
+            assert np.abs(body[mid[1], mid[0]] - r0[mid[1], mid[0]]).max() > 0, (i, j)
+    far0 = near[:, :r0.shape[1]] == 0
+    assert far0.mean() > 0.2 and np.array_equal(body[:, :r0.shape[1]][far0], r0[far0].astype(int))
+    far1 = near[:, ox1:] == 0
+    assert np.array_equal(body[:, ox1:][far1], r1[far1].astype(int))
 
 
 @pytest.mark.filterwarnings("ignore:no matches above")

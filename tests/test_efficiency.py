@@ -6,7 +6,7 @@ from typer.testing import CliRunner
 
 from eval_fixtures import tiny_weights
 from sam import SAM
-from sam.eval.efficiency import count_parameters, measure_efficiency, random_inputs
+from sam.eval.efficiency import measure_efficiency, random_inputs
 from samcli.main import app
 
 
@@ -18,15 +18,19 @@ def test_random_inputs_shapes():
     assert torch.allclose(data["image0"]["descriptors"].norm(dim=-1), torch.ones(2, 17))
 
 
-def test_measure_efficiency_counts_parameters_and_times_each_size():
+def test_measure_efficiency_runs_each_size_as_asked_and_reports_the_paper_size():
+    """Each keypoint count is run warmup + repeats times on inputs of that size, and the rows report the timed
+    ones; the paper configuration reports the paper's parameter count (Table 6: 14.8M) within 2 %."""
     model = SAM(input_dim=128, descriptor_dim=32, n_layers=1, num_heads=2, sinkhorn_iterations=5)
+    sizes = []
+    model.register_forward_pre_hook(lambda m, args: sizes.append(args[0]["image0"]["keypoints"].shape[1]))
     r = measure_efficiency(model, (8, 32), repeats=3, warmup=1)
-    assert r["params"] == sum(p.numel() for p in model.parameters()) == count_parameters(model)
+    assert sizes == [8] * 4 + [32] * 4
     assert [row["keypoints"] for row in r["rows"]] == [8, 32]
     for row in r["rows"]:
         assert row["repeats"] == 3 and 0 < row["min_ms"] <= row["median_ms"] <= row["max_ms"]
-    bigger = SAM(input_dim=128, descriptor_dim=64, n_layers=2, num_heads=2)
-    assert count_parameters(bigger) > r["params"]
+    paper = measure_efficiency(SAM(), (8,), repeats=1, warmup=0)
+    assert abs(paper["params_m"] - 14.8) / 14.8 < 0.02 and paper["config"]["n_layers"] == 9
 
 
 def test_cli_efficiency(tmp_path):

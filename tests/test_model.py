@@ -185,15 +185,31 @@ def test_no_group_score_variant_ignores_group_path(pair_factory):
 
 
 @pytest.mark.parametrize("mode", ["selection", "random", "learnable"])
-@pytest.mark.parametrize("switch", [{}, {"pre_attention": False}, {"spatial_mlp": False}, {"channel_mlp": False},
-                                    {"hard_assignment": False}, {"group_score": False}])
-def test_ablation_variants_run(mode, switch, pair_factory):
+@pytest.mark.parametrize("switch", [{"group_token": "random"}, {"group_token": "learnable"}, {"pre_attention": False},
+                                    {"spatial_mlp": False}, {"channel_mlp": False}, {"hard_assignment": False},
+                                    {"group_score": False}])
+def test_each_ablation_switch_changes_the_model_and_trains(mode, switch, pair_factory):
+    """Against the full model of the same group-token mode and the same weights where both have them, a switch
+    removes or adds parameters or changes the assignment; the switched model still trains (finite loss,
+    gradients)."""
+    if switch.get("group_token") == mode:
+        pytest.skip("the switch is this mode")
     data, gt0, gt1 = pair_factory(B=2, M=16)
-    model = small_model(group_token=mode, **switch).train()
-    out = model(data)
-    loss = model.loss(out, {"gt_matches0": gt0, "gt_matches1": gt1})["total"].mean()
+    full, switched = small_model(group_token=mode).train(), small_model(**{"group_token": mode, **switch}).train()
+    a, b = full.state_dict(), switched.state_dict()
+    shared = {k: v for k, v in a.items() if k in b and b[k].shape == v.shape}
+    switched.load_state_dict({**b, **shared})
+    outputs = []
+    for model in (full, switched):
+        torch.manual_seed(1)  # the same Gumbel noise and random tokens for both
+        outputs.append(model(data)["log_assignment"])
+    changed_params = set(a) != set(b) or len(shared) < len(a)
+    assert changed_params or not torch.allclose(outputs[0], outputs[1], atol=1e-5), "the switch changes nothing"
+    loss = switched.loss(switched(data), {"gt_matches0": gt0, "gt_matches1": gt1})["total"].mean()
     loss.backward()
-    assert torch.isfinite(loss)
+    grads = [p.grad for p in switched.parameters() if p.grad is not None]
+    assert torch.isfinite(loss) and grads and all(torch.isfinite(g).all() for g in grads)
+    assert any(g.abs().sum() > 0 for g in grads)
 
 
 def test_loss_terms_are_the_paper_equations():
