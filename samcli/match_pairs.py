@@ -28,7 +28,7 @@ def match_pairs(
     """Match every pair of a pairs file into hloc's features.h5 / matches.h5 (resumable)."""
     import torch
 
-    from sam.batch import match_pairs as run
+    from sam.match_pairs import match_pairs as run
 
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"

@@ -1,4 +1,4 @@
-"""`samcli match-pairs` and sam.batch: hloc layout, original pixels, resume, batching, bad input, crash safety,
+"""`samcli match-pairs` and sam.match_pairs: hloc layout, original pixels, resume, batching, bad input, crash safety,
 and a COLMAP import of the files with pycolmap."""
 import os
 import subprocess
@@ -14,7 +14,7 @@ import torch
 from typer.testing import CliRunner
 
 from sam import SAM
-from sam.batch import match_batch, match_pairs
+from sam.match_pairs import match_batch, match_pairs
 from sam.io import hloc
 from sam.io.weights import save_weights
 from samcli.main import app
@@ -311,7 +311,7 @@ KILL_SCRIPT = textwrap.dedent("""
     import os, signal, sys
     from pathlib import Path
     import sam.io.hloc as hloc
-    from sam.batch import match_pairs
+    from sam.match_pairs import match_pairs
 
     pairs, images, out, weights, which = sys.argv[1:6]
     target = Path(out) / which

@@ -1,0 +1,326 @@
+"""The match-pairs job: a list of image pairs into hloc's features.h5 / matches.h5 (`samcli match-pairs`), in
+stages joined by those files (hloc style):
+
+1. plan (`plan_job`): check everything that can be checked before writing: the pairs file, the image names (images missing
+   from both the image folder and features.h5 are listed in one error), existing h5 files (readable, same
+   extractor / settings / weights as this run, descriptor size of the model);
+2. extract (`extract_features`) the features of every image that features.h5 lacks, once per image (sam.matching.Matcher.extract:
+   keypoints in original pixels whatever resizing happens);
+3. match (`match_planned_pairs`) the pairs that matches.h5 lacks, B pairs per model call, padded to the largest keypoint count of the
+   batch with masks; a pair listed both ways is matched once and its reverse written by inverting the
+   (mutual) matches.
+
+Each stage commits its file copy-on-write (sam.io.hloc.H5Committer): a killed run leaves complete files behind
+and the next run goes on from the last commit.
+"""
+from __future__ import annotations
+
+import hashlib
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from .cancel import check_cancelled
+from .features import Features
+from .io import hloc
+from .io.atomic import remove_stale_temporaries
+from .io.images import decode_image
+
+Progress = Callable[[str, int, int], None]  # (stage, done, total)
+
+
+@dataclass
+class MatchPairsReport:
+    pairs: int = 0             # distinct pairs in the pairs file
+    skipped: int = 0           # already in matches.h5
+    matched: int = 0           # run through the model in this run
+    inverted: int = 0          # written as the inverse of the reversed pair
+    extracted: int = 0         # images whose features were extracted in this run
+    reused_features: int = 0   # images whose features came from features.h5
+    notices: list = field(default_factory=list)
+    seconds: dict = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------- batched model calls
+def pad_batch(feats: list[Features], device="cpu") -> dict:
+    """Stack features of B images, zero-padded to the largest count M, for the model:
+    keypoints [B, M, 2], descriptors [B, M, D], scores [B, M], image_size [B, 2] (W, H), mask [B, M] (True = real)."""
+    B = len(feats)
+    M = max(len(f) for f in feats)
+    D = feats[0].descriptors.shape[1]
+    kpts = np.zeros((B, M, 2), np.float32)
+    desc = np.zeros((B, M, D), np.float32)
+    scores = np.zeros((B, M), np.float32)
+    mask = np.zeros((B, M), bool)
+    for b, f in enumerate(feats):
+        n = len(f)
+        kpts[b, :n], desc[b, :n], scores[b, :n], mask[b, :n] = f.keypoints, f.descriptors, f.scores, True
+    size = np.array([f.image_size for f in feats], np.float32)
+    return {k: torch.from_numpy(v).to(device) for k, v in
+            {"keypoints": kpts, "descriptors": desc, "scores": scores, "image_size": size, "mask": mask}.items()}
+
+
+@torch.inference_mode()
+def match_batch(model, pairs: list[tuple[Features, Features]], device="cpu") -> list[tuple[np.ndarray, np.ndarray]]:
+    """(matches0 [N0] int64, matching_scores0 [N0] float32) for each pair, B pairs in one model call.
+    Pairs where an image has no keypoints get all -1 without a model call."""
+    out: list = [None] * len(pairs)
+    todo = []
+    for i, (f0, f1) in enumerate(pairs):
+        if len(f0) == 0 or len(f1) == 0:
+            out[i] = (np.full(len(f0), -1, np.int64), np.zeros(len(f0), np.float32))
+        else:
+            todo.append(i)
+    if todo:
+        pred = model({"image0": pad_batch([pairs[i][0] for i in todo], device),
+                      "image1": pad_batch([pairs[i][1] for i in todo], device)})
+        m0, s0 = pred["matches0"].cpu().numpy(), pred["matching_scores0"].cpu().numpy()
+        for b, i in enumerate(todo):
+            n0 = len(pairs[i][0])
+            out[i] = (m0[b, :n0].astype(np.int64), s0[b, :n0].astype(np.float32))
+    return out
+
+
+# ---------------------------------------------------------------- provenance checks
+def file_sha256(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _check_attrs(path: Path, wanted: dict, what: str) -> None:
+    """ValueError when an existing file records other settings than this run's (files without our
+    attributes, e.g. written by hloc, are accepted)."""
+    have = hloc.root_attrs(path)
+    diff = [k for k in wanted if k in have and str(have[k]) != str(wanted[k])]
+    if diff:
+        theirs = ", ".join(f"{k.removeprefix('sam_')}={have[k]}" for k in diff)
+        ours = ", ".join(f"{k.removeprefix('sam_')}={wanted[k]}" for k in diff)
+        raise ValueError(f"{path} holds {what} made with {theirs}; this run uses {ours}: choose another path or delete it")
+
+
+def _list_missing(names: list[str], image_dir: Path, pairs_path) -> None:
+    missing = [n for n in names if not (image_dir / n).is_file()]
+    if missing:
+        shown = ", ".join(missing[:5]) + (f" (and {len(missing) - 5} more)" if len(missing) > 5 else "")
+        raise FileNotFoundError(f"{len(missing)} image(s) named in {pairs_path} not found in {image_dir}: {shown}")
+
+
+# ---------------------------------------------------------------- 1. plan
+@dataclass
+class JobPlan:
+    """What a run has to do, decided before anything is written."""
+
+    image_dir: Path
+    features_path: Path
+    matches_path: Path
+    have: dict                 # image name -> keypoint count of valid features already in features.h5
+    stale: list                # names with an incomplete features group, to replace
+    need: list                 # names to extract
+    from_stored: list          # pairs written by inverting their reverse, already in matches.h5
+    jobs: list                 # pairs for the model
+    reverse_of: dict           # job -> reversed pairs written by inverting its matches
+    feature_attrs: dict
+    match_attrs: dict
+
+
+def stored_features(features_path: Path, names: list[str]) -> tuple[dict, list, dict]:
+    """(name -> keypoint count of valid features, names with an incomplete group, descriptor size -> a name)."""
+    have, stale, dims = {}, [], {}
+    if features_path.exists():
+        with hloc.open_h5(features_path) as f:
+            for n in names:
+                valid, count, dim = hloc.feature_group_status(f, n)
+                if valid:
+                    have[n] = count
+                    dims.setdefault(dim, n)
+                elif n in f:
+                    stale.append(n)
+    return have, stale, dims
+
+
+def pairs_to_match(pairs: list, matches_path: Path, have: dict) -> tuple[set, list, list, dict]:
+    """(done, from_stored, jobs, reverse_of): pairs already in matches.h5, pairs whose reverse is stored, pairs
+    for the model, and for each of those the reversed pairs listed too (matched once, written inverted)."""
+    done, from_stored = set(), []
+    if matches_path.exists():
+        with hloc.open_h5(matches_path) as f:
+            for n0, n1 in pairs:
+                if n0 in have and n1 in have:
+                    if hloc.match_group_valid(f, hloc.pair_name(n0, n1), have[n0], have[n1]):
+                        done.add((n0, n1))
+                    elif hloc.match_group_valid(f, hloc.pair_name(n1, n0), have[n1], have[n0]):
+                        from_stored.append((n0, n1))
+    stored = set(from_stored)
+    jobs, reverse_of = [], {}
+    for n0, n1 in (p for p in pairs if p not in done and p not in stored):
+        if n0 != n1 and (n1, n0) in reverse_of:
+            reverse_of[(n1, n0)].append((n0, n1))
+        else:
+            jobs.append((n0, n1))
+            reverse_of[(n0, n1)] = []
+    return done, from_stored, jobs, reverse_of
+
+
+def plan_job(pairs_path, image_dir, features_path, matches_path, matcher, resize, report: MatchPairsReport) -> JobPlan:
+    """Read and check everything (pairs file, images, existing files' settings and descriptor size) and decide
+    what to extract and match. Raises FileNotFoundError / ValueError (one line) before anything is written."""
+    image_dir, features_path, matches_path = Path(image_dir), Path(features_path), Path(matches_path)
+    pairs = hloc.read_pairs(pairs_path)
+    report.pairs = len(pairs)
+    if not image_dir.is_dir():
+        raise FileNotFoundError(f"image folder not found: {image_dir}")
+    if features_path.resolve() == matches_path.resolve():
+        raise ValueError("--features and --matches must be different files")
+    names = list(OrderedDict.fromkeys(n for pair in pairs for n in pair))
+    have, stale, dims = stored_features(features_path, names)
+    need = [n for n in names if n not in have]
+    _list_missing(need, image_dir, pairs_path)
+    if matcher.model is None:
+        raise ValueError("match-pairs runs SAM: the matcher has no SAM model")
+    input_dim = matcher.model.conf["input_dim"]
+    for dim, n in dims.items():
+        if dim != input_dim:
+            raise ValueError(f"{features_path} holds {dim}-d descriptors (e.g. '{n}') but the model expects "
+                             f"{input_dim}-d: choose another --features path or delete it")
+    feature_attrs = {"sam_extractor": matcher.extractor.name, "sam_max_keypoints": int(matcher.extractor.max_keypoints),
+                     "sam_resize": int(resize or 0)}
+    match_attrs = {"sam_weights_sha256": file_sha256(matcher.weights),
+                   "sam_match_threshold": float(matcher.model.conf["match_threshold"]), **feature_attrs}
+    _check_attrs(features_path, feature_attrs, "features")
+    _check_attrs(matches_path, match_attrs, "matches")
+    done, from_stored, jobs, reverse_of = pairs_to_match(pairs, matches_path, have)
+    report.skipped = len(done)
+    report.reused_features = len(names) - len(need)
+    return JobPlan(image_dir, features_path, matches_path, have, stale, need, from_stored, jobs, reverse_of,
+                   feature_attrs, match_attrs)
+
+
+# ---------------------------------------------------------------- 2. extract
+def extract_features(plan: JobPlan, matcher, resize, report: MatchPairsReport, progress: Progress,
+                     commit_interval: float) -> None:
+    """Features of every image in plan.need into features.h5 (committed as it goes, and on interruption)."""
+    input_dim = matcher.model.conf["input_dim"]
+    fw = hloc.H5Committer(plan.features_path, plan.feature_attrs, interval=commit_interval)
+    for n in plan.stale:
+        fw.delete(n)
+    resized = 0
+    try:
+        for i, n in enumerate(plan.need):
+            check_cancelled()
+            notices: list = []
+            image, size = decode_image(plan.image_dir / n)  # huge images: decoded reduced, keypoints in original px
+            feats = matcher.extract(image, resize, notices, size)
+            resized += bool(notices)
+            if len(feats) and feats.descriptors.shape[1] != input_dim:
+                raise ValueError(f"the extractor gave {feats.descriptors.shape[1]}-d descriptors, the model expects {input_dim}-d")
+            fw.add(n, hloc.features_to_datasets(feats))
+            report.extracted += 1
+            progress("features", i + 1, len(plan.need))
+            fw.maybe_commit()
+    finally:
+        fw.commit()
+    if resized:
+        report.notices.append(f"{resized} image(s) larger than the matching size were downscaled for extraction "
+                              "(keypoints are stored in original pixels)")
+
+
+# ---------------------------------------------------------------- 3. match
+class FeatureCache:
+    """Features read from an open features.h5, the `size` most recently used kept in memory."""
+
+    def __init__(self, f, size: int):
+        self.f, self.size, self.items = f, size, OrderedDict()
+
+    def __call__(self, name: str) -> Features:
+        if name in self.items:
+            self.items.move_to_end(name)
+            return self.items[name]
+        feats = self.items[name] = Features(**hloc.read_feature_arrays(self.f, name))
+        if len(self.items) > self.size:
+            self.items.popitem(last=False)
+        return feats
+
+
+def match_planned_pairs(plan: JobPlan, matcher, batch_size: int, report: MatchPairsReport, progress: Progress,
+                        commit_interval: float, feature_cache: int) -> None:
+    """Matches of plan.from_stored (inverted) and plan.jobs (B pairs per model call, with their reverses) into
+    matches.h5 (committed as it goes, and on interruption)."""
+    mw = hloc.H5Committer(plan.matches_path, plan.match_attrs, interval=commit_interval)
+    total = len(plan.jobs) + sum(len(v) for v in plan.reverse_of.values()) + len(plan.from_stored)
+    written = 0
+    try:
+        with hloc.open_h5(plan.features_path) as ff:
+            load = FeatureCache(ff, feature_cache)
+            if plan.from_stored:
+                with hloc.open_h5(plan.matches_path) as fm:
+                    for n0, n1 in plan.from_stored:
+                        m1, s1 = hloc.read_match_group(fm, hloc.pair_name(n1, n0))
+                        mw.add(hloc.pair_name(n0, n1), hloc.matches_to_datasets(*hloc.invert_matches(m1, s1, plan.have[n0])))
+                        report.inverted += 1
+                        written += 1
+                progress("matching", written, total)
+            for start in range(0, len(plan.jobs), batch_size):
+                check_cancelled()
+                chunk = plan.jobs[start:start + batch_size]
+                feats = [(load(n0), load(n1)) for n0, n1 in chunk]
+                for (n0, n1), (f0, f1), (m0, s0) in zip(chunk, feats, match_batch(matcher.model, feats, matcher.device)):
+                    mw.add(hloc.pair_name(n0, n1), hloc.matches_to_datasets(m0, s0))
+                    report.matched += 1
+                    written += 1
+                    for r0, r1 in plan.reverse_of.get((n0, n1), []):
+                        mw.add(hloc.pair_name(r0, r1), hloc.matches_to_datasets(*hloc.invert_matches(m0, s0, len(f1))))
+                        report.inverted += 1
+                        written += 1
+                progress("matching", written, total)
+                mw.maybe_commit()
+    finally:
+        mw.commit()
+
+
+# ---------------------------------------------------------------- the job
+def match_pairs(pairs_path, image_dir, features_path, matches_path, matcher=None, *, weights=None,
+                max_keypoints: int = 1024, batch_size: int | None = None, resize: int | None = None,
+                threshold: float | None = None,
+                superpoint_weights: str | None = None, device: str = "cpu", progress: Progress | None = None,
+                commit_interval: float = 30.0, feature_cache: int = 256, dtype: str | None = None) -> MatchPairsReport:
+    """Features and matches of every pair in `pairs_path` into hloc h5 files, resuming a previous run.
+
+    `matcher` (a sam.matching.Matcher) is built from weights / max_keypoints / threshold / superpoint_weights /
+    device / dtype (the network's: auto, or float32 for the reference numerics) when not given. `batch_size` pairs
+    per model call, by default 1 on a CPU (one pair already keeps the cores busy, batching only adds padding:
+    README, Performance) and 8 on CUDA. Raises FileNotFoundError / ValueError (one line) for bad input before
+    writing anything.
+    """
+    from .matching import Matcher
+
+    t = time.perf_counter()
+    report = MatchPairsReport()
+    progress = progress or (lambda stage, done, total: None)
+    if batch_size is None:
+        batch_size = 1 if str(matcher.device if matcher is not None else device).startswith("cpu") else 8
+    if batch_size < 1:
+        raise ValueError(f"batch size must be >= 1, not {batch_size}")
+    hloc.read_pairs(pairs_path)  # a bad pairs file is refused before the model is built
+    if not Path(image_dir).is_dir():
+        raise FileNotFoundError(f"image folder not found: {image_dir}")
+    if matcher is None:
+        matcher = Matcher(weights, max_keypoints, threshold, superpoint_weights=superpoint_weights, device=device, dtype=dtype)
+    plan = plan_job(pairs_path, image_dir, features_path, matches_path, matcher, resize, report)
+    report.seconds["check"] = time.perf_counter() - t
+    for path in (plan.features_path, plan.matches_path):
+        remove_stale_temporaries(path)
+    t = time.perf_counter()
+    extract_features(plan, matcher, resize, report, progress, commit_interval)
+    report.seconds["features"] = time.perf_counter() - t
+    t = time.perf_counter()
+    match_planned_pairs(plan, matcher, batch_size, report, progress, commit_interval, feature_cache)
+    report.seconds["matching"] = time.perf_counter() - t
+    return report
