@@ -32,6 +32,8 @@ from pathlib import Path
 
 import torch
 
+from .timing import time_calls
+
 KEYPOINTS = (512, 1024, 2048, 4096)
 # sam: inference_dtype auto (bf16 where the CPU has AMX/AVX512-BF16); sam_fp32: the fp32 reference numerics;
 # sam_ref: SAM with the reference (training) code path; lightglue: pretrained LightGlue-ALIKED, adaptive depth
@@ -120,26 +122,11 @@ def build_matcher(name: str, seed: int = 0, weights=None, input_dim: int | None 
 
 
 # ---------------------------------------------------------------------------------- measurements
-def _median_seconds(fn, repeats: int, warmup: int) -> tuple[float, list[float], float]:
-    """(median wall seconds, wall seconds of each repeat, median process CPU seconds). CPU time counts
-    every thread of this process and not the time it waited for a core: on a machine shared with other
-    work, CPU time / threads estimates the wall time the machine would give when free."""
-    for _ in range(warmup):
-        fn()
-    times, cpu = [], []
-    for _ in range(repeats):
-        c, t = time.process_time(), time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-        cpu.append(time.process_time() - c)
-    return statistics.median(times), times, statistics.median(cpu)
-
-
 def gemm_flops_per_second(n: int = 2048, repeats: int = 5) -> tuple[float, float]:
     """Measured fp32 matmul throughput with the current thread count: (FLOP per wall second,
     FLOP per process CPU second)."""
     a, b = torch.randn(n, n), torch.randn(n, n)
-    med, _, cpu = _median_seconds(lambda: a @ b, repeats, 2)
+    med, _, cpu = time_calls(lambda: a @ b, repeats, 2)
     return 2 * n ** 3 / med, 2 * n ** 3 / max(cpu, 1e-9)
 
 
@@ -179,7 +166,7 @@ def measure_matcher(name: str, num_keypoints: int, repeats: int, warmup: int, fl
     num_keypoints = int(data["image0"]["keypoints"].shape[1])
     rss_before = _maxrss_bytes()
     with torch.inference_mode():
-        med, times, cpu = _median_seconds(lambda: model(data), repeats, warmup)
+        med, times, cpu = time_calls(lambda: model(data), repeats, warmup)
         out = model(data)
     rss_after = _maxrss_bytes()
     row = {"matcher": name, "keypoints": num_keypoints, "median_ms": 1000 * med, "min_ms": 1000 * min(times),
@@ -197,8 +184,8 @@ def measure_batching(num_keypoints: int = 512, batch: int = 8, repeats: int = 3,
     data = structured_pair(num_keypoints, model.conf["input_dim"], batch=batch)
     singles = [{k: {kk: vv[i:i + 1] for kk, vv in im.items()} for k, im in data.items()} for i in range(batch)]
     with torch.inference_mode():
-        t_batch, _, c_batch = _median_seconds(lambda: model(data), repeats, warmup)
-        t_seq, _, c_seq = _median_seconds(lambda: [model(s) for s in singles], repeats, warmup)
+        t_batch, _, c_batch = time_calls(lambda: model(data), repeats, warmup)
+        t_seq, _, c_seq = time_calls(lambda: [model(s) for s in singles], repeats, warmup)
         same = all(torch.equal(model(data)["matches0"][i], model(s)["matches0"][0]) for i, s in enumerate(singles))
     return {"keypoints": num_keypoints, "batch": batch, "batched_ms": 1000 * t_batch, "sequential_ms": 1000 * t_seq,
             "batched_pairs_per_s": batch / t_batch, "sequential_pairs_per_s": batch / t_seq,
@@ -265,10 +252,10 @@ def measure_sinkhorn(num_keypoints: int, repeats: int = 3, iterations: int = 100
     row = {"keypoints": num_keypoints, "iterations": iterations,
            "score_range": [float(scores.min()), float(scores.max())]}
     with torch.inference_mode():
-        t, _, c = _median_seconds(lambda: exp_optimal_transport(scores, bin_, iterations), repeats, 1)
+        t, _, c = time_calls(lambda: exp_optimal_transport(scores, bin_, iterations), repeats, 1)
         row.update(exp_ms=1000 * t, exp_cpu_ms=1000 * c)
         if num_keypoints <= log_max_keypoints:
-            t, _, c = _median_seconds(lambda: log_optimal_transport(scores, bin_, iterations), repeats, 0)
+            t, _, c = time_calls(lambda: log_optimal_transport(scores, bin_, iterations), repeats, 0)
             diff = (exp_optimal_transport(scores, bin_, iterations) - log_optimal_transport(scores, bin_, iterations)).abs()
             row.update(log_ms=1000 * t, log_cpu_ms=1000 * c, max_abs_diff=float(diff.max()))
     return row

@@ -1,13 +1,14 @@
 """Efficiency (paper Table 6): parameter count and median forward time of the matcher at a few keypoint
 counts, on random inputs (one image pair, 640x480, both images with the same number of keypoints),
-under torch.inference_mode. Feature extraction is not timed."""
+under torch.inference_mode, with the bench's timer (sam.eval.timing). Feature extraction is not timed."""
 from __future__ import annotations
 
 import platform
-import time
 
 import numpy as np
 import torch
+
+from .timing import time_calls
 
 KEYPOINTS = (512, 1024, 2048)
 
@@ -30,25 +31,6 @@ def random_inputs(num_keypoints: int, input_dim: int, batch: int = 1, size=(640,
     return {"image0": image(), "image1": image()}
 
 
-def _sync(device):
-    if torch.device(device).type == "cuda":
-        torch.cuda.synchronize()
-
-
-def time_forward(model, data: dict, repeats: int = 10, warmup: int = 2, device="cpu") -> list[float]:
-    """Seconds of each of `repeats` forward passes after `warmup` untimed ones."""
-    times = []
-    with torch.inference_mode():
-        for i in range(warmup + repeats):
-            _sync(device)
-            t = time.perf_counter()
-            model(data)
-            _sync(device)
-            if i >= warmup:
-                times.append(time.perf_counter() - t)
-    return times
-
-
 def measure_efficiency(model, keypoints=KEYPOINTS, repeats: int = 10, warmup: int = 2, device="cpu",
                        progress=None) -> dict:
     """Table 6 for one model: {"params", "params_m", "rows": [{"keypoints", "median_ms", ...}], ...}.
@@ -61,7 +43,8 @@ def measure_efficiency(model, keypoints=KEYPOINTS, repeats: int = 10, warmup: in
         if n < 1:
             raise ValueError(f"keypoint counts must be positive, not {n}")
         data = random_inputs(int(n), model.conf["input_dim"], device=device)
-        t = np.array(time_forward(model, data, repeats, warmup, device)) * 1000
+        with torch.inference_mode():
+            t = np.array(time_calls(lambda: model(data), repeats, warmup, device)[1]) * 1000
         rows.append({"keypoints": int(n), "median_ms": float(np.median(t)), "min_ms": float(t.min()),
                      "max_ms": float(t.max()), "repeats": repeats})
         if progress:
