@@ -122,10 +122,10 @@ def build_matcher(name: str, seed: int = 0, weights=None, input_dim: int | None 
 
 
 # ---------------------------------------------------------------------------------- measurements
-def gemm_flops_per_second(n: int = 2048, repeats: int = 5) -> tuple[float, float]:
-    """Measured fp32 matmul throughput with the current thread count: (FLOP per wall second,
-    FLOP per process CPU second)."""
-    a, b = torch.randn(n, n), torch.randn(n, n)
+def gemm_flops_per_second(n: int = 2048, repeats: int = 5, dtype=torch.float32) -> tuple[float, float]:
+    """Measured matmul throughput in `dtype` with the current thread count: (FLOP per wall second,
+    FLOP per process CPU second). The bf16 one is the peak a bf16-autocast network can approach (AMX)."""
+    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
     med, _, cpu = time_calls(lambda: a @ b, repeats, 2)
     return 2 * n ** 3 / med, 2 * n ** 3 / max(cpu, 1e-9)
 
@@ -329,8 +329,9 @@ def run_bench(keypoints=KEYPOINTS, matchers=("sam", "superglue"), repeats: int =
     if threads:
         torch.set_num_threads(int(threads))
     say = progress or (lambda text: None)
-    say("fp32 GEMM throughput")
+    say("fp32 and bf16 GEMM throughput")
     gemm, gemm_cpu = gemm_flops_per_second()
+    gemm_bf16 = gemm_flops_per_second(dtype=torch.bfloat16)[0]
     rows = []
     for m in matchers:
         for n in keypoints:
@@ -341,8 +342,10 @@ def run_bench(keypoints=KEYPOINTS, matchers=("sam", "superglue"), repeats: int =
             if flops:
                 row["gemm_fraction"] = row["gflops_per_s"] * 1e9 / gemm
                 row["gemm_fraction_cpu"] = row["gflop"] / (row["cpu_ms"] / 1000) * 1e9 / gemm_cpu
+                row["gemm_bf16_fraction"] = row["gflops_per_s"] * 1e9 / gemm_bf16
             rows.append(row)
     report = {"kind": "bench", "machine": machine_info(), "gemm_gflops_per_s": gemm / 1e9, "inputs": inputs,
+              "gemm_bf16_gflops_per_s": gemm_bf16 / 1e9,
               "gemm_gflop_per_cpu_s": gemm_cpu / 1e9, "rows": rows, "sam_weights": weights or "random (paper config)"}
     if sinkhorn:
         report["sinkhorn"] = []
@@ -369,17 +372,19 @@ def format_report(report: dict) -> str:
              f"Machine: {mach['cpu']}, {mach['cores']} cores, {mach['threads']} torch threads, torch {mach['torch']}; "
              f"load average at start {', '.join(f'{x:.1f}' for x in mach.get('load_average') or [])}.",
              f"Measured fp32 GEMM (2048^3): {report['gemm_gflops_per_s']:.0f} GFLOP/s "
-             f"({report.get('gemm_gflop_per_cpu_s', float('nan')):.0f} GFLOP per CPU second). One pair per call, median of "
+             f"({report.get('gemm_gflop_per_cpu_s', float('nan')):.0f} GFLOP per CPU second); bf16 GEMM "
+             f"{report.get('gemm_bf16_gflops_per_s', float('nan')):.0f} GFLOP/s. One pair per call, median of "
              f"the repeats; CPU ms = process CPU time of a call (all threads); GFLOP = executed matmul/attention FLOPs; "
-             f"of GEMM = achieved FLOP/s over the GEMM's, by wall time and by CPU time.", "",
-             "| matcher | keypoints | median ms | CPU ms | matches | GFLOP | GFLOP/s | of GEMM | of GEMM (CPU) | peak RSS MB | forward peak MB |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             f"of GEMM = achieved FLOP/s over the fp32 GEMM's, by wall time and by CPU time; of bf16 GEMM = over the bf16 one.", "",
+             "| matcher | keypoints | median ms | CPU ms | matches | GFLOP | GFLOP/s | of GEMM | of GEMM (CPU) | of bf16 GEMM | peak RSS MB | forward peak MB |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     names = {"sam": "SAM (dtype auto)", "sam_fp32": "SAM (fp32)", "superglue": "SuperGlue-style ref.",
              "sam_ref": "SAM, reference path", "lightglue": "LightGlue-ALIKED (adaptive, pretrained)",
              "lightglue_full": "LightGlue-ALIKED (full depth, pretrained)"}
     for r in report["rows"]:
         fl = (f"{r['gflop']:.1f} | {r['gflops_per_s']:.0f} | {100 * r['gemm_fraction']:.0f}% | "
-              f"{100 * r.get('gemm_fraction_cpu', float('nan')):.0f}%" if "gflop" in r else "- | - | - | -")
+              f"{100 * r.get('gemm_fraction_cpu', float('nan')):.0f}% | {100 * r.get('gemm_bf16_fraction', float('nan')):.0f}%"
+              if "gflop" in r else "- | - | - | - | -")
         lines.append(f"| {names.get(r['matcher'], r['matcher'])} | {r['keypoints']} | {r['median_ms']:.0f} | "
                      f"{r.get('cpu_ms', float('nan')):.0f} | {r['matches']} | "
                      f"{fl} | {r['peak_rss_mb']:.0f} | {r['forward_peak_mb']:.0f} |")
