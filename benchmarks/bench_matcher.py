@@ -15,9 +15,7 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from sam.eval.bench import KEYPOINTS, format_report, run_bench  # noqa: E402
+from sam.eval.bench import KEYPOINTS, format_report, run_bench
 
 GOALS_MS = {512: 200.0, 2048: 1800.0}
 GOAL_PEAK_MB = {4096: 2048.0}

@@ -16,13 +16,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks"))
-
-from bench_train import pairs_per_second  # noqa: E402
+from bench_train import pairs_per_second  # noqa: E402 (next to this script: on sys.path when run as one)
 
 from sam.config import load_config  # noqa: E402
 from sam.eval.baselines import build_matcher  # noqa: E402

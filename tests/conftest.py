@@ -31,6 +31,22 @@ def random_pair(B=1, M=32, N=None, dim=32, seed=0, outliers=0.25, noise=0.05):
     return data, gt0, gt1
 
 
+def padded_batch(pairs: list[dict]) -> dict:
+    """Model inputs of different keypoint counts stacked into one batch, zero-padded, with masks [B, M]."""
+    M = max(p["image0"]["keypoints"].shape[1] for p in pairs)
+    N = max(p["image1"]["keypoints"].shape[1] for p in pairs)
+
+    def pad(t, n):
+        return torch.cat([t, t.new_zeros((t.shape[0], n - t.shape[1]) + t.shape[2:])], 1)
+
+    batch = {}
+    for key, n in (("image0", M), ("image1", N)):
+        batch[key] = {k: torch.cat([pad(p[key][k], n) for p in pairs]) for k in ("keypoints", "descriptors", "scores")}
+        batch[key]["image_size"] = torch.cat([p[key]["image_size"] for p in pairs])
+        batch[key]["mask"] = torch.stack([torch.arange(n) < p[key]["keypoints"].shape[1] for p in pairs])
+    return batch
+
+
 @pytest.fixture
 def pair_factory():
     return random_pair

@@ -43,15 +43,21 @@ def make_pairs(folder: Path, name: str, seeds, num_pairs: int, num_keypoints: in
     return out
 
 
-def tiny_weights(path: Path, **conf) -> Path:
-    """A tiny random SAM (RootSIFT input) saved as safetensors."""
+def tiny_weights(path: Path, seed: int = 0, noise: float = 0.0, **conf) -> Path:
+    """A tiny SAM (RootSIFT input, C=32, one layer) saved as safetensors, the one helper of the tests: random
+    weights, or with nn_init=True (and a sharp alpha_init) one that starts at nearest-neighbour matching; `noise`
+    perturbs every weight so that attention, grouping and masks all take part."""
     import torch
 
     from sam import SAM
     from sam.io.weights import save_weights
 
-    torch.manual_seed(0)
+    torch.manual_seed(seed)
     model = SAM({"input_dim": 128, "descriptor_dim": 32, "n_layers": 1, "num_heads": 2, "sinkhorn_iterations": 10, **conf})
+    if noise:
+        with torch.no_grad():
+            for p in model.parameters():
+                p.add_(noise * torch.randn_like(p))
     save_weights(model, path, {"features": "rootsift"})
     return path
 

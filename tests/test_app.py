@@ -32,17 +32,10 @@ STATS_FIELDS = {"keypoints0", "keypoints1", "matches", "inliers", "ransac", "tim
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory):
     """A tiny untrained SAM that starts at mutual NN (sharp scores), so the graffiti pair gets matches."""
-    import torch
+    from eval_fixtures import tiny_weights
 
-    from sam import SAM
-    from sam.io.weights import save_weights
-
-    torch.manual_seed(0)
-    model = SAM(input_dim=128, descriptor_dim=64, n_layers=1, num_heads=2, nn_init=True, alpha_init=300.0,
-                sinkhorn_iterations=20)
-    path = tmp_path_factory.mktemp("weights") / "tiny.safetensors"
-    save_weights(model, path, {"features": "rootsift"})
-    return path
+    return tiny_weights(tmp_path_factory.mktemp("weights") / "tiny.safetensors", descriptor_dim=64, nn_init=True,
+                        alpha_init=300.0, sinkhorn_iterations=20)
 
 
 def _expected_width(paths, height=PICTURE_HEIGHT):

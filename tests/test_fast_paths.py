@@ -6,6 +6,8 @@ import copy
 import pytest
 import torch
 
+from conftest import padded_batch
+
 from sam import SAM
 from sam.model import attention
 from sam.model.sinkhorn import exp_optimal_transport, log_optimal_transport, transport_problem
@@ -30,22 +32,6 @@ def reference_of(model):
     ref = copy.deepcopy(model)
     ref.conf = {**model.conf, "fast_inference": False, "sinkhorn_mode": "log"}
     return ref
-
-
-def padded_batch(pairs):
-    """Stack pairs of different sizes into one batch with masks."""
-    M = max(p["image0"]["keypoints"].shape[1] for p in pairs)
-    N = max(p["image1"]["keypoints"].shape[1] for p in pairs)
-
-    def pad(t, n):
-        return torch.cat([t, t.new_zeros((t.shape[0], n - t.shape[1]) + t.shape[2:])], 1)
-
-    batch = {}
-    for key, n in (("image0", M), ("image1", N)):
-        batch[key] = {k: torch.cat([pad(p[key][k], n) for p in pairs]) for k in ("keypoints", "descriptors", "scores")}
-        batch[key]["image_size"] = torch.cat([p[key]["image_size"] for p in pairs])
-        batch[key]["mask"] = torch.stack([torch.arange(n) < p[key]["keypoints"].shape[1] for p in pairs])
-    return batch
 
 
 def assert_same_output(fast, ref, sizes=None, atol=1e-3):

@@ -14,6 +14,7 @@ import torch
 from typer.testing import CliRunner
 
 from sam import SAM
+from eval_fixtures import tiny_weights as shared_tiny_weights
 from sam.match_pairs import match_batch, match_pairs
 from sam.io import hloc
 from sam.io.weights import save_weights
@@ -26,15 +27,8 @@ PAIRS = [("graf1.png", "sub/graf3.png"), ("graf1.png", "warp.png"), ("sub/graf3.
 
 
 def tiny_weights(path: Path, seed: int = 0, noise: float = 0.02) -> Path:
-    """A small SAM that starts at nearest-neighbour matching (so it finds matches) with every weight
-    perturbed (so attention, grouping and masks all take part)."""
-    torch.manual_seed(seed)
-    m = SAM(input_dim=128, descriptor_dim=32, n_layers=1, num_heads=2, sinkhorn_iterations=10, nn_init=True, alpha_init=1000)
-    with torch.no_grad():
-        for p in m.parameters():
-            p.add_(noise * torch.randn_like(p))
-    save_weights(m, path, {"features": "rootsift"})
-    return path
+    """eval_fixtures.tiny_weights at nearest-neighbour matching (so it finds matches), every weight perturbed."""
+    return shared_tiny_weights(path, seed, noise, nn_init=True, alpha_init=1000)
 
 
 @pytest.fixture(scope="module")

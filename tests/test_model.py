@@ -4,7 +4,8 @@ import copy
 import pytest
 import torch
 
-from sam import SAM, default_conf
+from conftest import padded_batch
+from sam import SAM
 from sam.model.sinkhorn import log_optimal_transport
 
 SMALL = dict(input_dim=32, descriptor_dim=32, n_layers=2, num_heads=2, sinkhorn_iterations=50)
@@ -109,17 +110,7 @@ def test_padding_masks_give_same_matches_as_single_pairs(pair_factory):
     a, _, _ = pair_factory(M=20, N=18, seed=1)
     b, _, _ = pair_factory(M=13, N=25, seed=2)
     single = [model(x) for x in (a, b)]
-    M, N = 20, 25
-
-    def pad(t, n):
-        return torch.cat([t, t.new_zeros((t.shape[0], n - t.shape[1]) + t.shape[2:])], 1)
-
-    batch = {}
-    for key, n in (("image0", M), ("image1", N)):
-        batch[key] = {k: torch.cat([pad(x[key][k], n) for x in (a, b)]) for k in ("keypoints", "descriptors", "scores")}
-        batch[key]["image_size"] = torch.cat([x[key]["image_size"] for x in (a, b)])
-        batch[key]["mask"] = torch.stack([torch.arange(n) < x[key]["keypoints"].shape[1] for x in (a, b)])
-    out = model(batch)
+    out = model(padded_batch([a, b]))
     for i, (x, ref) in enumerate(zip((a, b), single)):
         m, n = x["image0"]["keypoints"].shape[1], x["image1"]["keypoints"].shape[1]
         assert torch.equal(out["matches0"][i, :m], ref["matches0"][0])

@@ -1,10 +1,9 @@
 """Homography pair synthesis: ground truth geometry, determinism, padding, split by source, errors."""
 import h5py
 import numpy as np
-import pytest
 from typer.testing import CliRunner
 
-from sam.data.homography import PRESETS, make_pair, sample_pair_geometry
+from sam.data.homography import PRESETS, sample_pair_geometry
 from sam.data.prepare import prepare_homography, source_group, split_by_source
 from sam.features import build_extractor
 from sam.geometry import symmetric_reprojection_distance, warp_points
@@ -79,12 +78,12 @@ def test_hard_preset_reaches_strong_warps():
 
 def test_determinism_by_seed(photo_dir, tmp_path):
     a = prepare_homography([photo_dir], tmp_path / "a.h5", 6, num_keypoints=32, seed=3, min_texture=10)
-    b = prepare_homography([photo_dir], tmp_path / "b.h5", 6, num_keypoints=32, seed=3, min_texture=10, workers=2)
-    c = prepare_homography([photo_dir], tmp_path / "c.h5", 6, num_keypoints=32, seed=4, min_texture=10)
+    prepare_homography([photo_dir], tmp_path / "b.h5", 6, num_keypoints=32, seed=3, min_texture=10, workers=2)
+    prepare_homography([photo_dir], tmp_path / "c.h5", 6, num_keypoints=32, seed=4, min_texture=10)
     pa, pb, pc = _pairs(tmp_path / "a.h5"), _pairs(tmp_path / "b.h5"), _pairs(tmp_path / "c.h5")
     assert pa.keys() == pb.keys()
     for k in pa:
-        for d in ("H_0to1", "keypoints0", "keypoints1", "descriptors1", "gt_matches0"):
+        for d in ("H_0to1", "H_src0", "H_src1", "keypoints0", "keypoints1", "descriptors1", "gt_matches0"):
             assert np.array_equal(pa[k][d], pb[k][d]), (k, d)
     assert any(not np.allclose(pa[k]["H_0to1"], pc[k]["H_0to1"]) for k in pa if k in pc)
     assert a["train"]["pairs"] == 6

@@ -36,8 +36,7 @@ from sam.model import load_sam
 from samcli.main import app
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from conftest import textured_photo  # noqa: E402
+from conftest import textured_photo
 
 
 class Exploit:
