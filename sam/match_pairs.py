@@ -15,7 +15,6 @@ and the next run goes on from the last commit.
 """
 from __future__ import annotations
 
-import hashlib
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -30,6 +29,7 @@ from .features import Features
 from .io import hloc
 from .io.atomic import remove_stale_temporaries
 from .io.images import decode_image
+from .io.weights import file_sha256
 
 Progress = Callable[[str, int, int], None]  # (stage, done, total)
 
@@ -87,14 +87,6 @@ def match_batch(model, pairs: list[tuple[Features, Features]], device="cpu") -> 
 
 
 # ---------------------------------------------------------------- provenance checks
-def file_sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def _check_attrs(path: Path, wanted: dict, what: str) -> None:
     """ValueError when an existing file records other settings than this run's (files without our
     attributes, e.g. written by hloc, are accepted)."""

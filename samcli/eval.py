@@ -58,6 +58,8 @@ def homography(
     matcher: str = typer.Option("sam", "--matcher", help=MATCHER_HELP),
     weights: Optional[Path] = typer.Option(None, "--weights", help="SAM safetensors (sam: default shipped weights; sam-nogroup: required)."),
     out: Path = typer.Option(..., "--out", help="JSON report (summary and per-pair rows)."),
+    predictions: Optional[Path] = typer.Option(None, "--predictions", help="hloc matches.h5 of the matcher's "
+                                               "predictions, written or reused (default: OUT with .matches.h5): re-scoring never reruns the matcher."),
     batch_size: int = typer.Option(8, "--batch-size", min=1),
     max_pairs: Optional[int] = typer.Option(None, "--max-pairs", min=1, help="Evaluate only the first N pairs."),
     threshold: float = typer.Option(3.0, "--threshold", min=0.0, help="Correct-match threshold (px)."),
@@ -81,7 +83,8 @@ def homography(
     with progress_bar() as bar:
         task = bar.add_task(f"homography · {matcher}", total=len(dataset), info="")
         report = evaluate_homography(dataset, m, batch_size, max_pairs, threshold, "ransac", ransac_threshold,
-                                     mask_padding=mask_padding, progress=lambda n: bar.advance(task, n))
+                                     mask_padding=mask_padding, progress=lambda n: bar.advance(task, n),
+                                     predictions=predictions or out.with_suffix(".matches.h5"))
     _notices(report)
     save_report(report, out)
     table = compact_table(f"Homography estimation · {data.name} · {report['summary']['pairs']} pairs · "

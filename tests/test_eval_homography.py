@@ -105,6 +105,37 @@ def test_sam_batching_does_not_change_results(pairs, weights):
     assert a["summary"]["f1"] == pytest.approx(b["summary"]["f1"]) and a["summary"]["f1"] > 20
 
 
+def test_stored_predictions_score_as_the_in_loop_evaluation(pairs, weights, tmp_path):
+    """Predictions -> matches.h5 -> scores gives exactly the numbers of matching and scoring in one loop (the
+    evaluation before predictions were stored); re-scoring with another RANSAC threshold never reruns the
+    matcher; a file of another matcher is refused."""
+    from sam.data.pairs import PairDataset, collate, ignore_padding, to_model_input
+    from sam.eval.homography import evaluate_pair, summarize
+
+    sam = build_matcher("sam", weights[0], match_threshold=0.0)
+    ds = PairDataset(pairs)
+    in_loop = []
+    for i, key in enumerate(ds.keys):
+        batch = collate([ds[i]])
+        m0 = sam(to_model_input(batch, True))["matches0"][0].numpy()
+        gt0 = ignore_padding(batch["gt_matches0"], batch["scores0"], batch["scores1"])[0].numpy()
+        in_loop.append(evaluate_pair(batch["keypoints0"][0].numpy(), batch["keypoints1"][0].numpy(), m0, gt0,
+                                     batch["H_0to1"][0].numpy().astype(np.float64), (640, 480)))
+    stored = tmp_path / "sam.matches.h5"
+    report = evaluate_homography(pairs, sam, batch_size=1, predictions=stored)
+    assert report["predictions"] == str(stored) and stored.is_file()
+    assert [{k: v for k, v in r.items() if k != "pair"} for r in report["per_pair"]] == in_loop
+    assert report["summary"] == {**summarize(in_loop), "match_ms_per_pair": report["summary"]["match_ms_per_pair"]}
+
+    calls = []
+    counting = EvalMatcher(sam.name, lambda d: calls.append(1) or sam(d), sam.input_dim, sam.features, sam.info)
+    again = evaluate_homography(pairs, counting, predictions=stored, ransac_threshold=1.0)
+    assert not calls and again["predictions_reused"] == len(ds) and any("stored predictions" in n for n in again["notices"])
+    assert [r["n_correct"] for r in again["per_pair"]] == [r["n_correct"] for r in in_loop]
+    with pytest.raises(ValueError, match="predictions of another run"):
+        evaluate_homography(pairs, build_matcher("nn-mutual"), predictions=stored)
+
+
 def test_cli_homography_report(pairs, weights, tmp_path):
     out = tmp_path / "nn.json"
     r = runner.invoke(app, ["eval", "homography", "--data", str(pairs), "--matcher", "nn-ratio", "--out", str(out)])

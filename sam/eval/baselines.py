@@ -114,7 +114,7 @@ def build_matcher(name: str, weights=None, device: str = "cpu", match_threshold:
     no weights. lightglue (adaptive, as shipped) / lightglue-full (every layer, no pruning) on ALIKED,
     xfeat-lighterglue on XFeat: the pretrained weights of the registry wheels (`match_threshold` sets
     their filter threshold)."""
-    from ..io.weights import DEFAULT_WEIGHTS
+    from ..io.weights import DEFAULT_WEIGHTS, file_sha256
     from ..model import load_sam
 
     if name not in MATCHER_NAMES:
@@ -150,7 +150,7 @@ def build_matcher(name: str, weights=None, device: str = "cpu", match_threshold:
         raise ValueError(f"{path} has group_score true: it is a full SAM model, use --matcher sam "
                          "(sam-nogroup needs weights trained with model.group_score=false)")
     features = meta["features"]
-    info = {"weights": str(path), "group_score": group_score, "match_threshold": model.conf["match_threshold"],
+    info = {"weights": str(path), "weights_sha256": file_sha256(path), "group_score": group_score, "match_threshold": model.conf["match_threshold"],
             "sinkhorn_iterations": model.conf["sinkhorn_iterations"],
             "params": sum(p.numel() for p in model.parameters())}
     return EvalMatcher(name, sam_matcher(model, device), model.conf["input_dim"], features, info)

@@ -2,12 +2,18 @@
 of the homography estimated from the matches (RANSAC), for SAM and the baselines alike."""
 from __future__ import annotations
 
+import contextlib
+import json
+import tempfile
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
 
 from ..cancel import check_cancelled
+from ..data.pairs import PairDataset, collate, ignore_padding, to_model_input
+from ..io import hloc
 from ..geometry import homography_corner_error
 from .metrics import f1_score, homography_match_correctness, homography_match_counts, pose_auc, precision_recall
 
@@ -28,6 +34,7 @@ def estimate_homography(kpts0, kpts1, matches0, method="ransac", threshold=3.0):
     p0 = np.asarray(kpts0, np.float64)[idx0]
     p1 = np.asarray(kpts1, np.float64)[matches0[idx0]]
     flag = {"ransac": cv2.RANSAC, "usac": cv2.USAC_MAGSAC, "lmeds": cv2.LMEDS}[method]
+    cv2.setRNGSeed(0)  # each pair's RANSAC draws the same samples whatever ran before: scores are reproducible
     H, inliers = cv2.findHomography(p0, p1, flag, threshold, maxIters=2000, confidence=0.999)
     if H is None:
         return None, np.zeros(len(idx0), bool)
@@ -79,44 +86,110 @@ def check_compatible(matcher, attrs: dict, source: str) -> list[str]:
     return notices
 
 
+PREDICTIONS_FORMAT = "sam-homography-predictions"
+
+
+def _prediction_attrs(matcher, dataset, mask_padding: bool) -> dict:
+    """What a predictions file was made from: a stored file is reused only for the same matcher, data and padding."""
+    return {"sam_predictions": PREDICTIONS_FORMAT, "sam_matcher": matcher.name,
+            "sam_matcher_info": json.dumps(matcher.info, sort_keys=True, default=str),
+            "sam_data": str(Path(dataset.path).resolve()), "sam_mask_padding": int(bool(mask_padding))}
+
+
+def predict_homography_pairs(dataset, matcher, predictions, batch_size: int = 8, mask_padding: bool = True,
+                             progress=None) -> dict:
+    """Run `matcher` on the pairs of `dataset` into `predictions`, an hloc matches.h5 (one group per pair key,
+    `matches0` / `matching_scores0`; sam.io.hloc), resuming a file of the same matcher, data and padding.
+    Returns {"predicted": pairs run now, "reused": pairs found in the file, "match_ms_per_pair"}."""
+    predictions = Path(predictions)
+    attrs = _prediction_attrs(matcher, dataset, mask_padding)
+    done = set()
+    if predictions.exists():
+        have = hloc.root_attrs(predictions)
+        differs = [k for k in attrs if str(have.get(k)) != str(attrs[k])]
+        if differs:
+            raise ValueError(f"{predictions} holds predictions of another run ({', '.join(k.removeprefix('sam_') for k in differs)} "
+                             "differ): choose another --predictions path or delete it")
+        with hloc.open_h5(predictions) as f:
+            done = {k for k in dataset.keys if k in f and all(d in f[k] for d in hloc.REQUIRED_MATCHES)}
+    todo = [i for i, k in enumerate(dataset.keys) if k not in done]
+    writer = hloc.H5Committer(predictions, attrs)
+    t_match = 0.0
+    try:
+        for start in range(0, len(todo), batch_size):
+            check_cancelled()
+            rows = todo[start:start + batch_size]
+            batch = collate([dataset[i] for i in rows])
+            t = time.perf_counter()
+            pred = matcher(to_model_input(batch, mask_padding))
+            t_match += time.perf_counter() - t
+            m0 = pred["matches0"].numpy()
+            s0 = pred["matching_scores0"].numpy() if "matching_scores0" in pred else (m0 >= 0).astype(np.float32)
+            for b, i in enumerate(rows):
+                writer.add(dataset.keys[i], hloc.matches_to_datasets(m0[b], s0[b]))
+            writer.maybe_commit()
+            if progress:
+                progress(len(rows))
+    finally:
+        writer.commit()
+    if progress and done:
+        progress(len(done))
+    return {"predicted": len(todo), "reused": len(done), "match_ms_per_pair": 1000 * t_match / max(1, len(todo))}
+
+
+def score_homography(dataset, predictions, threshold: float = 3.0, ransac: str = "ransac", ransac_threshold: float = 3.0,
+                     auc_thresholds=AUC_THRESHOLDS, mask_padding: bool = True) -> tuple[list[dict], dict]:
+    """(per-pair rows, summary) of stored predictions against the pair file's ground truth: no network runs, so
+    re-scoring with other thresholds is cheap. With `mask_padding`, padding keypoints are ignored by the metrics."""
+    per_pair = []
+    with hloc.open_h5(predictions) as f:
+        for i, key in enumerate(dataset.keys):
+            check_cancelled()
+            if key not in f:
+                raise ValueError(f"{predictions} has no prediction for pair {key} of {dataset.path}")
+            item = dataset[i]
+            m0 = hloc.read_match_group(f, key)[0]
+            gt0 = item["gt_matches0"]
+            if mask_padding:
+                gt0 = ignore_padding(gt0[None], item["scores0"][None], item["scores1"][None])[0]
+            w, h = (int(v) for v in item["image_size"].tolist())
+            stats = evaluate_pair(item["keypoints0"].numpy(), item["keypoints1"].numpy(), m0, gt0.numpy(),
+                                  item["H_0to1"].numpy().astype(np.float64), (w, h), threshold, ransac, ransac_threshold)
+            stats["pair"] = key
+            per_pair.append(stats)
+    return per_pair, summarize(per_pair, auc_thresholds)
+
+
 def evaluate_homography(data, matcher, batch_size: int = 8, max_pairs: int | None = None, threshold: float = 3.0,
                         ransac: str = "ransac", ransac_threshold: float = 3.0, auc_thresholds=AUC_THRESHOLDS,
-                        mask_padding: bool = True, progress=None) -> dict:
+                        mask_padding: bool = True, progress=None, predictions=None) -> dict:
     """Table 1 over an h5 pair file (or a PairDataset): precision / recall / F1 at `threshold` px and the
     AUC of the corner error of the RANSAC homography, for any matcher of `sam.eval.baselines`.
-    `progress(n)` is called after each batch of n pairs. Returns the report (summary + per-pair rows).
-    With `mask_padding` (default) the random keypoints that only fill images up to K are hidden from every
-    matcher and ignored by the metrics: real use (`samcli match`, `match-pairs`) never pads."""
-    from ..data.pairs import PairDataset, collate, ignore_padding, to_model_input
 
+    Two steps joined by a file: `predict_homography_pairs` writes (or reuses) the matches as an hloc matches.h5
+    `predictions` (default: a temporary file, removed after scoring), then `score_homography` scores it; the report
+    names the file it scored. `progress(n)` is called after each batch of n pairs. With `mask_padding` (default)
+    the random keypoints that only fill images up to K are hidden from every matcher and ignored by the metrics:
+    real use (`samcli match`, `match-pairs`) never pads."""
     dataset = data if isinstance(data, PairDataset) else PairDataset(data, max_pairs)
+    if max_pairs and len(dataset) > max_pairs:
+        dataset.keys = dataset.keys[:max_pairs]
     notices = check_compatible(matcher, dataset.attrs, dataset.path)
-    n = min(len(dataset), max_pairs) if max_pairs else len(dataset)
-    per_pair, t_match = [], 0.0
     t0 = time.perf_counter()
-    for start in range(0, n, batch_size):
-        check_cancelled()
-        items = [dataset[i] for i in range(start, min(n, start + batch_size))]
-        batch = collate(items)
-        t = time.perf_counter()
-        pred = matcher(to_model_input(batch, mask_padding))
-        if mask_padding:
-            batch["gt_matches0"] = ignore_padding(batch["gt_matches0"], batch["scores0"], batch["scores1"])
-        t_match += time.perf_counter() - t
-        m0 = pred["matches0"].numpy()
-        for b in range(len(items)):
-            w, h = (int(v) for v in batch["image_size"][b].tolist())
-            stats = evaluate_pair(batch["keypoints0"][b].numpy(), batch["keypoints1"][b].numpy(), m0[b],
-                                  batch["gt_matches0"][b].numpy(), batch["H_0to1"][b].numpy().astype(np.float64),
-                                  (w, h), threshold, ransac, ransac_threshold)
-            stats["pair"] = dataset.keys[start + b]
-            per_pair.append(stats)
-        if progress:
-            progress(len(items))
-    summary = summarize(per_pair, auc_thresholds)
-    summary["match_ms_per_pair"] = 1000 * t_match / max(1, n)
+    kept = predictions is not None
+    with contextlib.ExitStack() as stack:
+        if not kept:
+            predictions = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sam-eval-"))) / "matches.h5"
+        run = predict_homography_pairs(dataset, matcher, predictions, batch_size, mask_padding, progress)
+        per_pair, summary = score_homography(dataset, predictions, threshold, ransac, ransac_threshold, auc_thresholds,
+                                             mask_padding)
+    summary["match_ms_per_pair"] = run["match_ms_per_pair"]
+    if run["reused"]:
+        notices.append(f"scored {run['reused']} stored predictions of {predictions} (the matcher ran on {run['predicted']})")
     return {"kind": "homography", "matcher": matcher.name, "matcher_info": matcher.info, "data": str(dataset.path),
             "data_features": str(dataset.attrs.get("features", "")), "notices": notices,
+            "predictions": str(predictions) if kept else None,
+            "predictions_reused": run["reused"],
             "settings": {"threshold_px": threshold, "ransac": ransac, "ransac_threshold_px": ransac_threshold,
                          "auc_thresholds_px": list(auc_thresholds), "batch_size": batch_size,
                          "mask_padding": mask_padding},

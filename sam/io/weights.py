@@ -3,6 +3,7 @@ no pickles, so a weights file can never run code. File formats only: building a 
 sam.model.pretrained.load_sam."""
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -12,6 +13,15 @@ from .atomic import atomic_output
 
 FORMAT = "sam-matcher"
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "weights" / "sam_sift.safetensors"
+
+
+def file_sha256(path) -> str:
+    """Hex SHA-256 of a file's bytes: which weights made a stored result."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def save_weights(model, path, extra: dict | None = None) -> None:
