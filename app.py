@@ -14,7 +14,7 @@ from pathlib import Path
 
 os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # before gradio is imported
 
-DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "sam_sift.safetensors"  # = sam.io.weights.DEFAULT_WEIGHTS
+DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "sam_aliked.safetensors"  # = sam.io.weights.DEFAULT_WEIGHTS
 
 
 def parse_args(argv=None) -> argparse.Namespace:

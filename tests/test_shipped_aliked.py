@@ -39,3 +39,13 @@ def test_graf_standing_against_aliked_mutual_nn_and_lightglue(graf_rows):
     assert sam["precision"] > nn["precision"] - 3, graf_rows
     assert sam["correct"] > 0.6 * nn["correct"] and sam["correct"] > 0.5 * lg["correct"], graf_rows
     assert sam["corner_error"] < 5.0, graf_rows
+
+
+def test_the_default_matcher_is_sam_on_aliked():
+    """What `samcli match` / `match-pairs` / the app use without --weights: these weights, on ALIKED keypoints."""
+    from sam.io.weights import DEFAULT_WEIGHTS
+    from sam.matching import Matcher
+
+    matcher = Matcher(max_keypoints=256)
+    assert DEFAULT_WEIGHTS == WEIGHTS and matcher.weights == WEIGHTS
+    assert matcher.extractor.name == "aliked" and matcher.weights_meta["features"] == "aliked"

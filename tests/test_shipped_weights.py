@@ -1,4 +1,5 @@
-"""Regression tests of the shipped model on a real viewpoint pair it never saw (opencv's graf1 -> graf3)."""
+"""Regression tests of the shipped SAM-RootSIFT model (weights/sam_sift.safetensors, the no-learned-extractor
+option) on a real viewpoint pair it never saw (opencv's graf1 -> graf3)."""
 from pathlib import Path
 
 import pytest
@@ -7,16 +8,16 @@ from typer.testing import CliRunner
 from sam.eval.baselines import build_matcher
 from sam.eval.pair import evaluate_image_pair
 from sam.features import build_extractor
-from sam.io.weights import DEFAULT_WEIGHTS
+from sam.io.weights import SIFT_WEIGHTS
 from sam.model import load_sam
 from samcli.main import app
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets"
-pytestmark = pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped weights not present")
+pytestmark = pytest.mark.skipif(not SIFT_WEIGHTS.is_file(), reason="weights/sam_sift.safetensors not present")
 
 
 def test_shipped_weights_load_with_their_config():
-    model, meta = load_sam()
+    model, meta = load_sam(SIFT_WEIGHTS)
     assert model.conf["input_dim"] == 128 and not model.training
     assert meta["features"] == "rootsift"
 
@@ -27,7 +28,7 @@ def test_graf_against_the_nn_baselines():
     also asks precision >= 80 %, which it does not reach yet: see README, Results.)"""
     extractor = build_extractor("rootsift", 1024)
     rows = {name: evaluate_image_pair(ASSETS / "graf1.png", ASSETS / "graf3.png", ASSETS / "H1to3p.xml",
-                                      build_matcher(name), extractor)
+                                      build_matcher(name, SIFT_WEIGHTS if name == "sam" else None), extractor)
             for name in ("sam", "nn-mutual", "nn-ratio")}
     sam = rows["sam"]
     assert sam["correct"] > rows["nn-ratio"]["correct"], rows
@@ -36,7 +37,7 @@ def test_graf_against_the_nn_baselines():
 
 
 def test_match_command_on_the_example_pair(tmp_path):
-    r = CliRunner().invoke(app, ["match", str(ASSETS / "graf1.png"), str(ASSETS / "graf3.png"),
+    r = CliRunner().invoke(app, ["match", str(ASSETS / "graf1.png"), str(ASSETS / "graf3.png"), "--weights", str(SIFT_WEIGHTS),
                                  "--out", str(tmp_path / "vis.png"), "--save", str(tmp_path / "m.npz")])
     assert r.exit_code == 0, r.output
     import numpy as np
@@ -51,8 +52,8 @@ def test_auto_dtype_keeps_the_fp32_matches_on_graf():
     the fp32 reference's matches, and --dtype float32 is the reference."""
     from sam.matching import Matcher
 
-    ref = Matcher(max_keypoints=1024, dtype="float32").match(ASSETS / "graf1.png", ASSETS / "graf3.png").matches0
-    auto = Matcher(max_keypoints=1024).match(ASSETS / "graf1.png", ASSETS / "graf3.png").matches0
+    ref = Matcher(SIFT_WEIGHTS, max_keypoints=1024, dtype="float32").match(ASSETS / "graf1.png", ASSETS / "graf3.png").matches0
+    auto = Matcher(SIFT_WEIGHTS, max_keypoints=1024).match(ASSETS / "graf1.png", ASSETS / "graf3.png").matches0
     kept = (auto[ref >= 0] == ref[ref >= 0]).mean()
     assert kept >= 0.99, kept
     assert abs(int((auto >= 0).sum()) - int((ref >= 0).sum())) <= 0.01 * (ref >= 0).sum()

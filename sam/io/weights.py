@@ -12,7 +12,10 @@ import torch
 from .atomic import atomic_output
 
 FORMAT = "sam-matcher"
-DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "weights" / "sam_sift.safetensors"
+WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "weights"
+ALIKED_WEIGHTS = WEIGHTS_DIR / "sam_aliked.safetensors"  # SAM on ALIKED: the default (README, Results)
+SIFT_WEIGHTS = WEIGHTS_DIR / "sam_sift.safetensors"      # SAM on RootSIFT: no learned extractor needed
+DEFAULT_WEIGHTS = ALIKED_WEIGHTS
 
 
 def file_sha256(path) -> str:
