@@ -45,3 +45,8 @@ def test_the_check_sees_lazy_and_relative_imports(tmp_path):
     pkg.mkdir(parents=True)
     (pkg / "x.py").write_text("from ..model import SAM\nfrom . import atomic\n")
     assert {"sam.model", "sam.io.atomic"} <= imported_modules(pkg / "x.py", tmp_path)
+
+
+def test_training_imports_metrics_not_evaluation_pipelines():
+    train = lambda m: m.startswith("sam.eval") and m != "sam.eval.metrics"  # noqa: E731
+    assert not (bad := _offenders((SAM / "train").rglob("*.py"), train)), bad

@@ -4,7 +4,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sam.eval.homography import estimate_homography, pair_match_counts, summarize
+from sam.eval.homography import estimate_homography
+from sam.eval.metrics import pair_match_counts, summarize
 from sam.eval.metrics import (approximate_auc, f1_score, homography_match_counts, mean_matching_accuracy, pose_auc,
                               reprojection_errors)
 from sam.geometry import homography_corner_error

@@ -9,8 +9,8 @@ from typer.testing import CliRunner
 from sam.data.depth import project, read_depth
 from sam.data.megadepth import MegaDepthDataset, prepare_megadepth
 from sam.data.synthetic_scene import make_scene
-from sam.eval.metrics import approximate_auc, pose_auc
-from sam.eval.pose import (epipolar_errors, estimate_relative_pose, evaluate_pose_pair, gt_match_counts,
+from sam.eval.metrics import approximate_auc, gt_match_counts, pose_auc
+from sam.eval.pose import (epipolar_errors, estimate_relative_pose, evaluate_pose_pair,
                            parse_pose_pairs, pose_error, rotate_intrinsics, rotate_pose_inplane, summarize_pose)
 from sam.io.weights import ALIKED_WEIGHTS, SIFT_WEIGHTS
 from samcli.main import app

@@ -5,7 +5,7 @@ A pair is two 640x480 views of one photo: view 0 an axis-aligned crop, view 1 a 
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, asdict
+from dataclasses import asdict, dataclass
 
 import cv2
 import numpy as np

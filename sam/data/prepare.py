@@ -14,7 +14,6 @@ import re
 import json
 import multiprocessing as mp
 import signal
-from dataclasses import replace
 from pathlib import Path
 
 import cv2

@@ -93,3 +93,38 @@ def mean_matching_accuracy(errors_per_pair, thresholds) -> list[float]:
         acc = [float((np.asarray(e) <= t).mean()) if len(e) else 0.0 for e in errors_per_pair]
         out.append(float(np.mean(acc)))
     return out
+
+
+# ---------------------------------------------------------------- per-pair counts and their summary
+def pair_match_counts(kpts0, kpts1, matches0, gt_matches0, H_0to1, threshold=3.0) -> dict:
+    """Counts of one pair: predicted, correct (symmetric reprojection < threshold), GT matches."""
+    correct = homography_match_correctness(kpts0, kpts1, matches0, H_0to1, threshold)
+    return {"n_pred": int((np.asarray(matches0) >= 0).sum()), "n_correct": int(correct.sum()),
+            "n_gt": int((np.asarray(gt_matches0) >= 0).sum())}
+
+
+def gt_match_counts(matches0, gt_matches0) -> dict:
+    """Counts of one pair against depth ground truth (for validation without a homography), in the format of
+    summarize: n_pred = predicted matches of keypoints that are not ignored (gt != -2),
+    n_correct = those equal to the GT match, n_gt = GT matches."""
+    m, gt = np.asarray(matches0), np.asarray(gt_matches0)
+    counted = (m >= 0) & (gt != -2)
+    return {"n_pred": int(counted.sum()), "n_correct": int((counted & (m == gt)).sum()), "n_gt": int((gt >= 0).sum())}
+
+
+def summarize(per_pair: list[dict], auc_thresholds=(1, 3, 5, 10)) -> dict:
+    """Mean precision and recall over pairs, F1 of those means, corner-error AUCs (percent).
+    Pairs counted by `homography_match_counts` (with "n_found") take recall = n_found / n_gt."""
+    pr = [precision_recall(p["n_correct"], p["n_pred"], p["n_gt"]) if "n_found" not in p
+          else (precision_recall(p["n_correct"], p["n_pred"], p["n_gt"])[0], p["n_found"] / p["n_gt"] if p["n_gt"] else 1.0)
+          for p in per_pair]
+    precision = float(np.mean([p for p, _ in pr])) if pr else 0.0
+    recall = float(np.mean([r for _, r in pr])) if pr else 0.0
+    out = {"pairs": len(per_pair), "precision": 100 * precision, "recall": 100 * recall,
+           "f1": 100 * f1_score(precision, recall),
+           "matches_per_pair": float(np.mean([p["n_pred"] for p in per_pair])) if per_pair else 0.0}
+    errors = [p["corner_error"] for p in per_pair if "corner_error" in p]
+    if errors:
+        for t, a in zip(auc_thresholds, pose_auc(errors, auc_thresholds)):
+            out[f"auc@{t}px"] = 100 * a
+    return out

@@ -3,8 +3,6 @@ correct matches and precision at 3 px, and the corner error of the RANSAC homogr
 baselines on the same keypoints."""
 from __future__ import annotations
 
-import numpy as np
-
 from ..geometry import homography_corner_error
 from .homography import estimate_homography
 from .hpatches import extract, match_features, read_homography

@@ -326,12 +326,3 @@ def pose_report(per_pair: list[dict], skipped: list, timings: dict, settings: di
     return {"task": "pose", **settings, "image_sizes": [list(s) for s in sizes], "summary": summarize_pose(per_pair),
             "skipped": [list(s) for s in skipped],
             "timings_s": {k: round(v, 3) for k, v in timings.items()}, "per_pair": per_pair}
-
-
-def gt_match_counts(matches0, gt_matches0) -> dict:
-    """Counts of one pair against depth ground truth (for validation without a homography), in the format of
-    sam.eval.homography.summarize: n_pred = predicted matches of keypoints that are not ignored (gt != -2),
-    n_correct = those equal to the GT match, n_gt = GT matches."""
-    m, gt = np.asarray(matches0), np.asarray(gt_matches0)
-    counted = (m >= 0) & (gt != -2)
-    return {"n_pred": int(counted.sum()), "n_correct": int((counted & (m == gt)).sum()), "n_gt": int((gt >= 0).sum())}

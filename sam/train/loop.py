@@ -17,8 +17,7 @@ from ..cancel import check_cancelled
 from ..config import dump_config
 from ..data import build_dataset
 from ..data.pairs import collate, ignore_padding, to_model_input
-from ..eval.homography import pair_match_counts, summarize
-from ..eval.pose import gt_match_counts
+from ..eval.metrics import gt_match_counts, pair_match_counts, summarize
 from ..io.atomic import write_text_atomic
 from ..io.weights import read_weights, save_weights, state_mismatch
 from ..model import SAM
