@@ -7,7 +7,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 
@@ -16,6 +15,7 @@ from .features.base import pair_input
 from .io.images import decode_image, resize_long_side
 from .io.weights import DEFAULT_WEIGHTS
 from .model import load_sam
+from .robust import find_fundamental, find_homography
 from .model.matcher import filter_matches
 
 MAX_IMAGE_SIDE = 2000  # larger images are downscaled (with a notice) before feature extraction
@@ -92,23 +92,13 @@ class MatchResult:
 
 
 def estimate_geometry(p0: np.ndarray, p1: np.ndarray, method: str, threshold: float):
-    """(matrix, inlier mask) by MAGSAC++; (None, None) for 'none' or too few matches."""
+    """(matrix, inlier mask) by sam.robust's MAGSAC++ preset; (None, None) for 'none'."""
     if method == "none":
         return None, None
     if method not in ("homography", "fundamental"):
         raise ValueError(f"unknown RANSAC model '{method}': homography, fundamental or none")
-    need = 4 if method == "homography" else 8
-    if len(p0) < need:
-        return None, np.zeros(len(p0), bool)
-    if method == "homography":
-        M, mask = cv2.findHomography(p0, p1, cv2.USAC_MAGSAC, threshold, maxIters=10000, confidence=0.9999)
-    else:
-        M, mask = cv2.findFundamentalMat(p0, p1, cv2.USAC_MAGSAC, threshold, 0.9999, 10000)
-        if M is not None and M.shape != (3, 3):
-            M = M[:3]
-    if M is None or mask is None:
-        return None, np.zeros(len(p0), bool)
-    return M, mask.ravel().astype(bool)
+    fit = find_homography if method == "homography" else find_fundamental
+    return fit(p0, p1, threshold, "magsac++")
 
 
 class Matcher:

@@ -8,30 +8,24 @@ import tempfile
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from ..cancel import check_cancelled
 from ..data.pairs import PairDataset, collate, ignore_padding, to_model_input
 from ..io import hloc
+from ..robust import find_homography
 from ..geometry import homography_corner_error
 from .metrics import homography_match_counts, summarize
 
 
 def estimate_homography(kpts0, kpts1, matches0, method="ransac", threshold=3.0):
-    """H_0to1 from the matches (cv2.findHomography; None when fewer than 4 matches or failure)."""
+    """(H_0to1, inliers) from the matches, by the evaluation protocol's `method` (sam.robust preset: ransac | usac |
+    lmeds); None when fewer than 4 matches or failure."""
     matches0 = np.asarray(matches0)
     idx0 = np.nonzero(matches0 >= 0)[0]
     if len(idx0) < 4:
         return None, np.zeros(0, bool)
-    p0 = np.asarray(kpts0, np.float64)[idx0]
-    p1 = np.asarray(kpts1, np.float64)[matches0[idx0]]
-    flag = {"ransac": cv2.RANSAC, "usac": cv2.USAC_MAGSAC, "lmeds": cv2.LMEDS}[method]
-    cv2.setRNGSeed(0)  # each pair's RANSAC draws the same samples whatever ran before: scores are reproducible
-    H, inliers = cv2.findHomography(p0, p1, flag, threshold, maxIters=2000, confidence=0.999)
-    if H is None:
-        return None, np.zeros(len(idx0), bool)
-    return H, inliers.ravel().astype(bool)
+    return find_homography(np.asarray(kpts0)[idx0], np.asarray(kpts1)[matches0[idx0]], threshold, method)
 
 
 def evaluate_pair(kpts0, kpts1, matches0, gt_matches0, H_0to1, image_size=(640, 480), threshold=3.0,
