@@ -26,6 +26,7 @@ import torch
 
 from .cancel import check_cancelled
 from .features import Features
+from .features.base import require_descriptor_dim
 from .io import hloc
 from .io.atomic import remove_stale_temporaries
 from .io.images import decode_image
@@ -179,9 +180,8 @@ def plan_job(pairs_path, image_dir, features_path, matches_path, matcher, resize
         raise ValueError("match-pairs runs SAM: the matcher has no SAM model")
     input_dim = matcher.model.conf["input_dim"]
     for dim, n in dims.items():
-        if dim != input_dim:
-            raise ValueError(f"{features_path} holds {dim}-d descriptors (e.g. '{n}') but the model expects "
-                             f"{input_dim}-d: choose another --features path or delete it")
+        require_descriptor_dim(dim, input_dim, f"{features_path} (e.g. '{n}')", "the model",
+                               ": choose another --features path or delete it")
     feature_attrs = {"sam_extractor": matcher.extractor.name, "sam_max_keypoints": int(matcher.extractor.max_keypoints),
                      "sam_resize": int(resize or 0)}
     match_attrs = {"sam_weights_sha256": file_sha256(matcher.weights),
@@ -211,8 +211,8 @@ def extract_features(plan: JobPlan, matcher, resize, report: MatchPairsReport, p
             image, size = decode_image(plan.image_dir / n)  # huge images: decoded reduced, keypoints in original px
             feats = matcher.extract(image, resize, notices, size)
             resized += bool(notices)
-            if len(feats) and feats.descriptors.shape[1] != input_dim:
-                raise ValueError(f"the extractor gave {feats.descriptors.shape[1]}-d descriptors, the model expects {input_dim}-d")
+            if len(feats):
+                require_descriptor_dim(feats.descriptors.shape[1], input_dim, matcher.extractor.name, "the model")
             fw.add(n, hloc.features_to_datasets(feats))
             report.extracted += 1
             progress("features", i + 1, len(plan.need))

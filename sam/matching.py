@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from .features import Features, build_extractor, to_gray
-from .features.base import pair_input
+from .features.base import pair_input, require_descriptor_dim
 from .io.images import decode_image, resize_long_side
 from .io.weights import DEFAULT_WEIGHTS
 from .model import load_sam
@@ -133,9 +133,8 @@ class Matcher:
         if matcher == "sam" and self.features != trained_on:
             raise ValueError(f"the weights {self.weights.name} were trained on {trained_on} features, not {self.features}")
         self.extractor = build_extractor(self.features, max_keypoints, superpoint_weights, detection_threshold)
-        if input_dim is not None and self.extractor.descriptor_dim != input_dim:
-            expects = "the weights expect" if matcher == "sam" else f"matcher '{matcher}' expects"
-            raise ValueError(f"{self.features} descriptors are {self.extractor.descriptor_dim}-d but {expects} {input_dim}-d")
+        require_descriptor_dim(self.extractor.descriptor_dim, input_dim, self.features,
+                               f"the model of {self.weights.name}" if matcher == "sam" else f"matcher '{matcher}'")
 
     def extract(self, image: np.ndarray, resize: int | None = None, notices: list | None = None,
                 original_size: tuple[int, int] | None = None) -> Features:

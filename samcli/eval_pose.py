@@ -36,6 +36,7 @@ def pose(
     from sam.eval.pose import RANSAC_METHODS, evaluate_pose, megadepth_samples, pairs_file_samples, pose_report, read_pose_pairs
     from sam.eval.report import save_report
     from sam.features import build_extractor
+    from sam.features.base import require_descriptor_dim
 
     if (pairs is None) == (megadepth_index is None):
         raise ValueError("pass either --pairs (with --image-dir) or --megadepth-index")
@@ -52,8 +53,7 @@ def pose(
     m = build_matcher(matcher, weights, device, match_threshold=match_threshold, ratio=ratio)
     feats = features or m.features or "rootsift"
     extractor = build_extractor(feats, max_keypoints, str(superpoint_weights) if superpoint_weights else None)
-    if m.input_dim is not None and extractor.descriptor_dim != m.input_dim:
-        raise ValueError(f"{feats} descriptors are {extractor.descriptor_dim}-d but the weights expect {m.input_dim}-d")
+    require_descriptor_dim(extractor.descriptor_dim, m.input_dim, feats, f"matcher '{m.name}'")
     skipped: list = []
     long_side = resize or None
     if pairs is not None:

@@ -77,7 +77,7 @@ def test_lightglue_beats_aliked_mutual_nn_on_graf():
 def test_peer_refuses_weights_and_wrong_descriptor_size():
     with pytest.raises(ValueError, match="pretrained weights"):
         build_matcher("lightglue", weights="x.safetensors")
-    with pytest.raises(ValueError, match="rootsift descriptors are 128-d but matcher 'xfeat-lighterglue' expects 64-d"):
+    with pytest.raises(ValueError, match="rootsift gives 128-d descriptors but matcher 'xfeat-lighterglue' takes 64-d"):
         Matcher(matcher="xfeat-lighterglue", features="rootsift")
 
 

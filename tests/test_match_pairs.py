@@ -282,7 +282,7 @@ def test_truncated_and_foreign_features(scene, first_run, tmp_path):
         g["scores"] = np.ones(5, np.float16)
         g["image_size"] = np.array([800, 640])
     r = cli(scene, tmp_path)
-    assert r.exit_code == 1 and "64-d descriptors" in r.stderr and "expects 128-d" in r.stderr
+    assert r.exit_code == 1 and "64-d descriptors" in r.stderr and "takes 128-d" in r.stderr
 
     # hloc-written features (float16, no attributes) of the right size are reused as they are
     src = read_all(out / "features.h5")

@@ -201,7 +201,7 @@ def cli_cases(f):
         "match/garbage weights": (match(f["a"], f["b"], "--weights", f["w_garbage"]), "corrupt"),
         "match/other model's weights": (match(f["a"], f["b"], "--weights", f["w_foreign"]), "holds no SAM model"),
         "match/weights not fitting config": (match(f["a"], f["b"], "--weights", f["w_misfit"]), "do not fit"),
-        "match/descriptor dim of weights": (match(f["a"], f["b"], "--weights", f["w64"]), "128-d but the weights expect 64-d"),
+        "match/descriptor dim of weights": (match(f["a"], f["b"], "--weights", f["w64"]), "rootsift gives 128-d descriptors but the model of w64.safetensors takes 64-d"),
         "match/missing weights": (match(f["a"], f["b"], "--weights", d / "none.safetensors"), "weights not found"),
         "match/bad picture extension": (["match", f["a"], f["b"], "--out", d / "out" / "m.xyz", *W], "--out must be a picture"),
         "match-pairs/missing pairs file": (mp("nope.txt"), "pairs file not found"),

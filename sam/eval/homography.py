@@ -12,6 +12,7 @@ import numpy as np
 
 from ..cancel import check_cancelled
 from ..data.pairs import PairDataset, collate, ignore_padding, to_model_input
+from ..features.base import require_descriptor_dim
 from ..io import hloc
 from ..robust import find_homography
 from ..geometry import homography_corner_error
@@ -47,8 +48,7 @@ def check_compatible(matcher, attrs: dict, source: str) -> list[str]:
     """Errors (ValueError) for descriptors the matcher cannot take; notices for mere feature-name mismatches."""
     notices = []
     dim = attrs.get("descriptor_dim")
-    if matcher.input_dim is not None and dim is not None and int(dim) != int(matcher.input_dim):
-        raise ValueError(f"{source} has {int(dim)}-d descriptors but matcher '{matcher.name}' expects {matcher.input_dim}-d")
+    require_descriptor_dim(dim, matcher.input_dim, source, f"matcher '{matcher.name}'")
     feats = attrs.get("features")
     if matcher.features and feats and str(feats) != str(matcher.features):
         notices.append(f"{source} holds {feats} features but the weights were trained on {matcher.features}")

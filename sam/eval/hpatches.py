@@ -17,7 +17,7 @@ import numpy as np
 
 from ..cancel import check_cancelled
 from ..features import Features
-from ..features.base import pair_input
+from ..features.base import pair_input, require_descriptor_dim
 from ..geometry import homography_corner_error
 from ..io.images import read_image, resize_long_side
 from .homography import estimate_homography
@@ -129,9 +129,7 @@ def evaluate_hpatches(root, matcher, extractor, resize: int | None = None, exclu
                       ransac_threshold: float = 3.0, progress=None) -> dict:
     """Match image 1 against 2..6 in every sequence of `root`; `progress(seq_name)` after each sequence."""
     seqs = list_sequences(root, exclude)
-    if matcher.input_dim is not None and extractor.descriptor_dim != matcher.input_dim:
-        raise ValueError(f"{extractor.name} descriptors are {extractor.descriptor_dim}-d but matcher "
-                         f"'{matcher.name}' expects {matcher.input_dim}-d")
+    require_descriptor_dim(extractor.descriptor_dim, matcher.input_dim, extractor.name, f"matcher '{matcher.name}'")
     notices = []
     if matcher.features and matcher.features != extractor.name:
         notices.append(f"matching {extractor.name} features with weights trained on {matcher.features}")

@@ -6,6 +6,13 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def require_descriptor_dim(dim, expected, source: str, consumer: str, hint: str = "") -> None:
+    """The one descriptor-size check: ValueError "SOURCE gives D-d descriptors but CONSUMER takes E-d" (one line)
+    unless they agree; None on either side means "any"."""
+    if dim is not None and expected is not None and int(dim) != int(expected):
+        raise ValueError(f"{source} gives {int(dim)}-d descriptors but {consumer} takes {int(expected)}-d{hint}")
+
+
 @dataclass
 class Features:
     """Local features of one image, in pixels of the image they were extracted from.

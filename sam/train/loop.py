@@ -18,6 +18,7 @@ from ..config import dump_config
 from ..data import build_dataset
 from ..data.pairs import collate, ignore_padding, to_model_input
 from ..eval.metrics import gt_match_counts, pair_match_counts, summarize
+from ..features.base import require_descriptor_dim
 from ..io.atomic import write_text_atomic
 from ..io.weights import read_weights, save_weights, state_mismatch
 from ..model import SAM
@@ -187,8 +188,7 @@ class Trainer:
             raise ValueError(f"train.teacher_weight needs teacher labels: {cfg['data']['train']} has none "
                              "(add them with samcli prepare teacher)")
         dim = int(self.train_set.attrs.get("descriptor_dim", cfg["model"]["input_dim"]))
-        if dim != cfg["model"]["input_dim"]:
-            raise ValueError(f"the data has {dim}-d descriptors but model.input_dim is {cfg['model']['input_dim']}")
+        require_descriptor_dim(dim, cfg["model"]["input_dim"], f"the data ({cfg['data']['train']})", "model.input_dim")
         self.order = BatchOrder(len(self.train_set), tc["batch_size"], tc["seed"], self.rank, self.world)
         spe = self.order.steps_per_epoch
         self.total_steps = int(tc["schedule_steps"] or tc["epochs"] * spe)
