@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The learned-features rows of README's "Results": SAM on ALIKED against pretrained LightGlue-ALIKED and the
 # NN rules on the same ALIKED keypoints. Data: README "Training" (data/aliked/{val,hard}.h5). Reports go to
-# runs/eval_learned/. W: the SAM-ALIKED weights to score (default weights/sam_aliked.safetensors).
+# runs/eval_learned/. W: the SAM-ALIKED weights to score (default weights/sam_aliked.safetensors, the default model).
 set -euo pipefail
 W=${W:-weights/sam_aliked.safetensors}
 R=runs/eval_learned
@@ -28,5 +28,10 @@ for s in 5 11 23; do
     extra=(); [ "$m" = sam ] && extra=(--weights "$W")
     samcli eval pose --pairs "$D/synthetic/pairs_gt.txt" --image-dir "$D/synthetic/dense0/imgs" --matcher "$m" \
         --features aliked --max-keypoints 512 --out "$D/pose_$m.json" --overwrite "${extra[@]}" | tail -1
+  done
+  for m in sam nn-mutual; do  # the same scenes on RootSIFT keypoints (SAM-RootSIFT: weights/sam_sift.safetensors)
+    extra=(); [ "$m" = sam ] && extra=(--weights weights/sam_sift.safetensors)
+    samcli eval pose --pairs "$D/synthetic/pairs_gt.txt" --image-dir "$D/synthetic/dense0/imgs" --matcher "$m" \
+        --features rootsift --max-keypoints 512 --out "$D/pose_rootsift_$m.json" --overwrite "${extra[@]}" | tail -1
   done
 done
