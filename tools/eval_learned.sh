@@ -35,3 +35,12 @@ for s in 5 11 23; do
         --features rootsift --max-keypoints 512 --out "$D/pose_rootsift_$m.json" --overwrite "${extra[@]}" | tail -1
   done
 done
+# 4. the pose columns of README: mean over the three scenes of the exact AUC at 5 / 10 / 20 degrees
+python - "$R" <<'PY'
+import json, sys
+from pathlib import Path
+root = Path(sys.argv[1])
+for name in ("sam", "lightglue", "nn-mutual", "rootsift_sam", "rootsift_nn-mutual"):
+    aucs = [json.loads((root / f"scene{s}" / f"pose_{name}.json").read_text())["summary"]["auc"] for s in (5, 11, 23)]
+    print(f"pose {name}: " + " / ".join(f"{sum(a[t] for a in aucs) / len(aucs):.1f}" for t in ("5", "10", "20")))
+PY
