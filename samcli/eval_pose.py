@@ -30,10 +30,16 @@ def pose(
     max_pairs: Optional[int] = typer.Option(None, "--max-pairs", min=1),
     device: str = typer.Option("cpu", "--device"),
     overwrite: bool = typer.Option(False, "--overwrite"),
+    predictions: Optional[Path] = typer.Option(None, "--predictions", help="h5 of the features and matches, written, "
+                                               "or scored again without running the matcher when it holds this run's (default: a temporary file)."),
 ):
     """Relative pose: essential matrix from the matches, exact and approximate AUC at 5/10/20 deg, precision, matching score."""
     from sam.eval.baselines import build_matcher
-    from sam.eval.pose import RANSAC_METHODS, evaluate_pose, megadepth_samples, pairs_file_samples, pose_report, read_pose_pairs
+    import json
+
+    from sam.eval.pose import (RANSAC_METHODS, evaluate_pose, megadepth_samples, pairs_file_samples, pose_report,
+                               read_pose_pairs, score_pose)
+    from sam.io.hloc import root_attrs
     from sam.eval.report import save_report
     from sam.features import build_extractor
     from sam.features.base import require_descriptor_dim
@@ -67,16 +73,34 @@ def pose(
         total = min(n, max_pairs) if max_pairs else n
         samples = megadepth_samples(megadepth_index, root, long_side, max_pairs, skipped)
         source = {"megadepth_index": str(megadepth_index), "root": str(root) if root else None}
+    attrs = {"sam_predictions": "sam-pose-predictions", "sam_matcher": matcher,
+             "sam_matcher_info": json.dumps(m.info, sort_keys=True, default=str), "sam_features": feats,
+             "sam_max_keypoints": max_keypoints, "sam_long_side": long_side or 0, "sam_max_pairs": max_pairs or 0,
+             "sam_source": json.dumps(source, sort_keys=True)}
+    reuse = predictions is not None and predictions.exists()
+    if reuse:
+        have = root_attrs(predictions)
+        differs = [k.removeprefix("sam_") for k in attrs if str(have.get(k)) != str(attrs[k])]
+        if differs:
+            raise ValueError(f"{predictions} holds predictions of another run ({', '.join(differs)} differ): "
+                             "choose another --predictions path or delete it")
     with progress_bar() as bar:
         task = bar.add_task("pose", total=total, info="")
-        per_pair, timings = evaluate_pose(samples, m, extractor, ransac_threshold, confidence, ransac,
-                                          progress=lambda r: bar.update(task, advance=1, info=f"err {r['error']:.1f} deg"))
+        if reuse:  # scored again: no image is read, no matcher runs
+            per_pair, t_ransac = score_pose(predictions, ransac_threshold, confidence, ransac)
+            timings = {"features": 0.0, "matching": 0.0, "ransac": t_ransac}
+            bar.update(task, completed=total)
+        else:
+            per_pair, timings = evaluate_pose(samples, m, extractor, ransac_threshold, confidence, ransac,
+                                              progress=lambda n0, n1: bar.update(task, advance=1, info=n1),
+                                              predictions=predictions, attrs=attrs)
         if not per_pair:  # inside the bar, so that it disappears and the error is the only line
             raise ValueError(f"no pair could be evaluated ({len(skipped)} skipped: {skipped[0][2] if skipped else 'none'})")
     settings = {"matcher": matcher, "matcher_info": m.info, "features": feats, "max_keypoints": max_keypoints,
                 "image_long_side": long_side, "ransac": {"method": ransac, "threshold_px": ransac_threshold,
                                                          "confidence": confidence, "normalised_by": "mean focal"},
-                "epipolar_threshold": 5e-4, **source}
+                "epipolar_threshold": 5e-4, "predictions": str(predictions) if predictions else None,
+                "predictions_reused": reuse, **source}
     report = pose_report(per_pair, skipped, timings, settings)
     save_report(report, out)
     if skipped:

@@ -1,6 +1,7 @@
 """Pose evaluation: AUCs, essential-matrix pose, SuperGlue pairs files (with EXIF rotations), the CLI."""
 import importlib.util
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -174,6 +175,40 @@ def test_eval_pose_cli_pairs_file_and_index_agree(scene, tmp_path):
             assert p["err_R"] == pytest.approx(ea[key]["err_R"], abs=1e-6)
             common += 1
     assert common >= 3
+
+
+def test_stored_pose_predictions_score_as_the_in_loop_evaluation(scene, tmp_path):
+    """predict -> h5 -> score gives the numbers of extracting, matching and scoring in one loop; the CLI scores a
+    stored file again without reading an image or running the matcher, and refuses one of another run."""
+    from sam.eval.baselines import build_matcher
+    from sam.eval.pose import pairs_file_samples, read_pose_pairs
+    from sam.features import build_extractor
+    from sam.features.base import pair_input
+
+    pairs, imgs = scene / "synthetic" / "pairs_gt.txt", scene / "synthetic" / "dense0" / "imgs"
+    matcher, extractor = build_matcher("nn-mutual"), build_extractor("rootsift", 128)
+    in_loop = []
+    for smp in pairs_file_samples(read_pose_pairs(pairs)[:6], imgs, 960, []):
+        f0, f1 = extractor.extract(smp.image0), extractor.extract(smp.image1)
+        m0 = matcher(pair_input(f0, f1))["matches0"][0].numpy()
+        in_loop.append(evaluate_pose_pair(f0.keypoints, f1.keypoints, m0, smp.K0, smp.K1, smp.T_0to1))
+    stored, copy = tmp_path / "pose.h5", tmp_path / "imgs"
+    shutil.copytree(imgs, copy)
+    args = ["eval", "pose", "--pairs", str(pairs), "--image-dir", str(copy), "--matcher", "nn-mutual",
+            "--max-keypoints", "128", "--max-pairs", "6", "--predictions", str(stored)]
+    code, out = _run(args + ["--out", str(tmp_path / "a.json")])
+    assert code == 0, out
+    a = json.loads((tmp_path / "a.json").read_text())
+    strip = lambda r: {k: v for k, v in r.items() if k not in ("name0", "name1", "image_size0", "image_size1")}  # noqa: E731
+    assert [strip(r) for r in a["per_pair"]] == in_loop and not a["predictions_reused"]
+    for img in copy.iterdir():  # scored again from the file alone
+        img.unlink()
+    code, out = _run(args + ["--out", str(tmp_path / "b.json")])
+    assert code == 0, out
+    b = json.loads((tmp_path / "b.json").read_text())
+    assert b["predictions_reused"] and b["per_pair"] == a["per_pair"] and b["timings_s"]["matching"] == 0.0
+    code, out = _run(args[:7] + ["nn", *args[8:], "--out", str(tmp_path / "c.json")])
+    assert code == 1 and "predictions of another run" in out
 
 
 def test_eval_pose_cli_with_a_sam_model_and_errors(scene, tmp_path):

@@ -120,6 +120,7 @@ def estimate_relative_pose(kpts0, kpts1, K0, K1, threshold_px: float = 1.0, conf
     f_mean = np.mean([K0[0, 0], K0[1, 1], K1[0, 0], K1[1, 1]])
     p0, p1 = normalise(kpts0, K0), normalise(kpts1, K1)
     try:
+        cv2.setRNGSeed(0)  # each pair's RANSAC draws the same samples whatever ran before: scores are reproducible
         E, mask = cv2.findEssentialMat(p0, p1, np.eye(3), method=RANSAC_METHODS[method], prob=confidence,
                                        threshold=threshold_px / f_mean)
     except cv2.error:  # OpenCV asserts on some degenerate samples (solvePoly): no model, like E is None
@@ -281,16 +282,22 @@ def megadepth_samples(index, root=None, resize: int | None = 960, max_pairs: int
         yield PoseSample(n0, n1, img0, img1, K0, K1, relative_pose(data["poses"][a], data["poses"][b]))
 
 
-# ---------------------------------------------------------------- the evaluation
-def evaluate_pose(samples, matcher, extractor, threshold_px: float = 1.0, confidence: float = 0.99999,
-                  method: str = "ransac", progress=None) -> tuple[list[dict], dict]:
-    """Run `matcher` (sam.eval.baselines.EvalMatcher) on features of `extractor` over the samples.
-    -> (per-pair records, seconds per stage)."""
+# ---------------------------------------------------------------- the evaluation: predict -> h5 -> score
+PREDICTION_KEYS = ("keypoints0", "keypoints1", "matches0", "K0", "K1", "T_0to1", "image_size0", "image_size1")
+
+
+def predict_pose(samples, matcher, extractor, predictions, attrs: dict | None = None, progress=None) -> dict:
+    """Features of `extractor` and matches of `matcher` (sam.eval.baselines.EvalMatcher) for every sample, into the
+    h5 `predictions`: one group per pair (in sample order) with keypoints0/1 (pixels of the evaluated images),
+    matches0, K0, K1, T_0to1, image_size0/1 and the names; root `attrs` record what made it. An image in many
+    pairs is extracted once. `progress(name0, name1)` after each pair. -> seconds per stage."""
     import zlib
     from collections import OrderedDict
 
-    per_pair, timings = [], {"features": 0.0, "matching": 0.0, "ransac": 0.0}
-    memo: OrderedDict = OrderedDict()  # an image is in many pairs: extract its features once
+    from ..io import hloc
+
+    timings = {"features": 0.0, "matching": 0.0}
+    memo: OrderedDict = OrderedDict()
 
     def features(name, image):
         key = (name, image.shape, zlib.crc32(image.tobytes()))
@@ -300,22 +307,65 @@ def evaluate_pose(samples, matcher, extractor, threshold_px: float = 1.0, confid
                 memo.popitem(last=False)
         return memo[key]
 
-    for s in samples:
-        check_cancelled()
-        t = time.perf_counter()
-        f0, f1 = features(s.name0, s.image0), features(s.name1, s.image1)
-        timings["features"] += time.perf_counter() - t
-        t = time.perf_counter()
-        matches0 = matcher(pair_input(f0, f1))["matches0"][0].cpu().numpy()
-        timings["matching"] += time.perf_counter() - t
-        t = time.perf_counter()
-        rec = evaluate_pose_pair(f0.keypoints, f1.keypoints, matches0, s.K0, s.K1, s.T_0to1, threshold_px,
-                                 confidence, method)
-        timings["ransac"] += time.perf_counter() - t
-        rec.update(name0=s.name0, name1=s.name1, image_size0=list(f0.image_size), image_size1=list(f1.image_size))
-        per_pair.append(rec)
-        if progress:
-            progress(rec)
+    writer = hloc.H5Committer(Path(predictions), dict(attrs or {}))
+    try:
+        for i, s in enumerate(samples):
+            check_cancelled()
+            t = time.perf_counter()
+            f0, f1 = features(s.name0, s.image0), features(s.name1, s.image1)
+            timings["features"] += time.perf_counter() - t
+            t = time.perf_counter()
+            matches0 = matcher(pair_input(f0, f1))["matches0"][0].cpu().numpy()
+            timings["matching"] += time.perf_counter() - t
+            writer.add(f"{i:07d}", {"keypoints0": f0.keypoints, "keypoints1": f1.keypoints,
+                                    "matches0": matches0.astype(np.int64), "K0": s.K0, "K1": s.K1, "T_0to1": s.T_0to1,
+                                    "image_size0": np.array(f0.image_size), "image_size1": np.array(f1.image_size),
+                                    "name0": np.bytes_(s.name0.encode()), "name1": np.bytes_(s.name1.encode())})
+            writer.maybe_commit()
+            if progress:
+                progress(s.name0, s.name1)
+    finally:
+        writer.commit()
+    return timings
+
+
+def score_pose(predictions, threshold_px: float = 1.0, confidence: float = 0.99999, method: str = "ransac") -> tuple[list[dict], float]:
+    """(per-pair records, RANSAC seconds) of stored predictions: no extractor or matcher runs, so re-scoring with
+    another RANSAC setting is cheap."""
+    from ..io import hloc
+
+    per_pair, t_ransac = [], 0.0
+    with hloc.open_h5(predictions) as f:
+        for key in sorted(f):
+            check_cancelled()
+            g = f[key]
+            if any(k not in g for k in PREDICTION_KEYS):
+                raise ValueError(f"{predictions}: pair {key} is incomplete")
+            d = {k: np.asarray(g[k][()]) for k in PREDICTION_KEYS}
+            t = time.perf_counter()
+            rec = evaluate_pose_pair(d["keypoints0"], d["keypoints1"], d["matches0"], d["K0"], d["K1"], d["T_0to1"],
+                                     threshold_px, confidence, method)
+            t_ransac += time.perf_counter() - t
+            rec.update(name0=g["name0"][()].decode(), name1=g["name1"][()].decode(),
+                       image_size0=[int(v) for v in d["image_size0"]], image_size1=[int(v) for v in d["image_size1"]])
+            per_pair.append(rec)
+    return per_pair, t_ransac
+
+
+def evaluate_pose(samples, matcher, extractor, threshold_px: float = 1.0, confidence: float = 0.99999,
+                  method: str = "ransac", progress=None, predictions=None, attrs: dict | None = None) -> tuple[list[dict], dict]:
+    """`predict_pose` into `predictions` (default: a temporary file, removed after), then `score_pose`.
+    -> (per-pair records, seconds per stage)."""
+    import contextlib
+    import tempfile
+
+    with contextlib.ExitStack() as stack:
+        if predictions is None:
+            predictions = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sam-pose-"))) / "pose.h5"
+        timings = predict_pose(samples, matcher, extractor, predictions, attrs, progress)
+        if not Path(predictions).exists():  # every sample was skipped: nothing was written
+            return [], {**timings, "ransac": 0.0}
+        per_pair, timings["ransac"] = score_pose(predictions, threshold_px, confidence, method)
     return per_pair, timings
 
 
