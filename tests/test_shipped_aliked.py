@@ -31,13 +31,13 @@ def test_weights_record_their_features():
 
 
 def test_graf_standing_against_aliked_mutual_nn_and_lightglue(graf_rows):
-    """The measured standing of the shipped CPU run (README, Results), guarded as such: on graf it is about as
-    precise as ALIKED mutual NN (57.1 against 56.7 %) with fewer correct matches (193 against 279), below
+    """The measured standing of the shipped CPU run (README, Results), guarded as such: on graf it is more
+    precise than ALIKED mutual NN (60.5 against 56.7 %) with fewer correct matches (224 against 279), below
     pretrained LightGlue (323 correct, 69.6 %), with a usable homography. The issue's goal (more correct
     matches than LightGlue at no lower precision) is not reached."""
     sam, nn, lg = graf_rows["sam"], graf_rows["nn-mutual"], graf_rows["lightglue"]
-    assert sam["precision"] > nn["precision"] - 3, graf_rows
-    assert sam["correct"] > 0.6 * nn["correct"] and sam["correct"] > 0.5 * lg["correct"], graf_rows
+    assert sam["precision"] > nn["precision"] + 2, graf_rows
+    assert sam["correct"] > 0.75 * nn["correct"] and sam["correct"] > 0.65 * lg["correct"], graf_rows
     assert sam["corner_error"] < 5.0, graf_rows
 
 
