@@ -125,7 +125,7 @@ def test_handler_runs_the_pretrained_peer_on_its_own_features(weights):
     assert "lightglue on aliked" in headline(lg) and "overlap group" not in headline(lg)
     with pytest.raises(gr.Error, match="matcher must be one of"):
         run_match(str(IMG0), str(IMG1), weights=weights, matcher="SuperGlue")
-    with pytest.raises(gr.Error, match="descriptors are 64-d"):
+    with pytest.raises(gr.Error, match="xfeat gives 64-d descriptors"):
         run_match(str(IMG0), str(IMG1), weights=weights, matcher="LightGlue (pretrained)", features="xfeat")
 
 
