@@ -99,4 +99,4 @@ def test_match_command_with_peers(tmp_path):
         assert r.exit_code == 0, r.output
         assert out.is_file() and np.load(tmp_path / "m.npz")["matches"].shape[0] > 20
     r = runner.invoke(app, ["match", str(ASSETS / "graf1.png"), str(ASSETS / "graf3.png"), "--features", "xfeat"])
-    assert r.exit_code == 1 and "trained on rootsift features, not xfeat" in r.output
+    assert r.exit_code == 1 and "sam_aliked.safetensors were trained on aliked features, not xfeat" in r.output
