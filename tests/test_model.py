@@ -175,16 +175,17 @@ def test_no_group_score_variant_ignores_group_path(pair_factory):
     assert not torch.allclose(full(data)["log_assignment"], out)
 
 
-@pytest.mark.parametrize("mode", ["selection", "random", "learnable"])
-@pytest.mark.parametrize("switch", [{"group_token": "random"}, {"group_token": "learnable"}, {"pre_attention": False},
-                                    {"spatial_mlp": False}, {"channel_mlp": False}, {"hard_assignment": False},
-                                    {"group_score": False}])
+SWITCHES = [{"group_token": "selection"}, {"group_token": "random"}, {"group_token": "learnable"},
+            {"pre_attention": False}, {"spatial_mlp": False}, {"channel_mlp": False}, {"hard_assignment": False},
+            {"group_score": False}]
+
+
+@pytest.mark.parametrize("mode, switch", [(m, s) for m in ("selection", "random", "learnable") for s in SWITCHES
+                                          if s.get("group_token") != m])
 def test_each_ablation_switch_changes_the_model_and_trains(mode, switch, pair_factory):
     """Against the full model of the same group-token mode and the same weights where both have them, a switch
     removes or adds parameters or changes the assignment; the switched model still trains (finite loss,
     gradients)."""
-    if switch.get("group_token") == mode:
-        pytest.skip("the switch is this mode")
     data, gt0, gt1 = pair_factory(B=2, M=16)
     full, switched = small_model(group_token=mode).train(), small_model(**{"group_token": mode, **switch}).train()
     a, b = full.state_dict(), switched.state_dict()
