@@ -43,8 +43,8 @@ PICTURE_HEIGHT = 480  # px of each picture (both images scaled to it)
 TITLE = "SAM · Scene-Aware Feature Matching"
 DESCRIPTION = f"""
 # {TITLE}
-Match two views of a scene with SAM (Lu et al., ICCV 2023): RootSIFT keypoints are matched by attention over
-*image tokens* and two *group tokens*. Upload two images (or pick the example) and press **Match**.
+Match two views of a scene with SAM (Lu et al., ICCV 2023): keypoints (ALIKED with the default weights, RootSIFT
+with `sam_sift`) are matched by attention over *image tokens* and two *group tokens*. Upload two images (or pick the example) and press **Match**.
 
 - **Matches**: lines join matched keypoints; RANSAC inliers are coloured by confidence (yellow → green),
   outliers are red.
