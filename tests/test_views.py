@@ -13,10 +13,10 @@ from typer.testing import CliRunner
 
 from sam.config import load_config
 from sam.data import build_dataset
-from sam.data.homography import PRESETS, HomographyConfig
+from sam.data.homography import PRESETS
 from sam.data.pairs import PairDataset
 from sam.data.prepare import prepare_homography
-from sam.data.views import ViewPairDataset, view_homographies
+from sam.data.views import ViewPairDataset, sampler_config, view_homographies
 from samcli.main import app
 
 from test_train import TINY
@@ -96,7 +96,7 @@ def test_a_missing_photo_or_changed_sampler_is_refused_in_one_line(photo_dir, tm
     changed = tmp_path / "changed.h5"
     shutil.copyfile(tmp_path / "t.h5", changed)
     with h5py.File(changed, "a") as f:
-        f.attrs["sampler"] = json.dumps(replace(HomographyConfig(**_sampler(f)), max_angle=5.0).to_dict())
+        f.attrs["sampler"] = json.dumps(replace(sampler_config(f.attrs), max_angle=5.0).to_dict())
     with pytest.raises(ValueError, match="cannot recover the view geometry of pair .* the sampler changed"):
         ViewPairDataset(changed)
     with h5py.File(tmp_path / "t.h5", "r") as f:
@@ -104,11 +104,6 @@ def test_a_missing_photo_or_changed_sampler_is_refused_in_one_line(photo_dir, tm
     Path(source).unlink()
     with pytest.raises(FileNotFoundError, match="cannot recover the view geometry: image not found"):
         ViewPairDataset(tmp_path / "t.h5")
-
-
-def _sampler(f):
-    cfg = json.loads(f.attrs["sampler"])
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()}
 
 
 def test_training_on_recombined_views(tiny_pairs, tmp_path):

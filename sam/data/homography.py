@@ -30,6 +30,14 @@ class HomographyConfig:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    @staticmethod
+    def from_dict(d: dict) -> "HomographyConfig":
+        """Inverse of to_dict, also for its JSON form (the `sampler` attribute of a pair file: lists for tuples)."""
+        d = dict(d)
+        for key in ("size", "scale", "crop_zoom"):
+            d[key] = tuple(d[key])
+        return HomographyConfig(**d)
+
 
 PRESETS = {
     "moderate": HomographyConfig(difficulty=0.5, max_angle=30.0, scale=(0.75, 1.33), photometric=0.4),

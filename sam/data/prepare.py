@@ -81,9 +81,7 @@ def _init_pool_worker(*init):
 def _init_worker(features, num_keypoints, cfg_dict, superpoint_weights):
     cv2.setNumThreads(1)
     _WORKER["extractor"] = build_extractor(features, num_keypoints, superpoint_weights)
-    cfg = dict(cfg_dict)
-    cfg["size"], cfg["scale"], cfg["crop_zoom"] = tuple(cfg["size"]), tuple(cfg["scale"]), tuple(cfg["crop_zoom"])
-    _WORKER["cfg"] = HomographyConfig(**cfg)
+    _WORKER["cfg"] = HomographyConfig.from_dict(cfg_dict)
     _WORKER["num_keypoints"] = num_keypoints
     _WORKER["cache"] = {}
 

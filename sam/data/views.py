@@ -20,6 +20,7 @@ import torch
 from ..io.images import ImageError, decode_image
 from .homography import HomographyConfig, ground_truth, sample_pair_geometry
 from .pairs import open_pairs
+from .prepare import source_size
 
 default_conf = {
     "enabled": False,           # train on recombined views instead of the file's pairs
@@ -29,17 +30,13 @@ default_conf = {
 
 
 def sampler_config(attrs) -> HomographyConfig:
-    cfg = json.loads(attrs["sampler"])
-    for key in ("size", "scale", "crop_zoom"):
-        cfg[key] = tuple(cfg[key])
-    return HomographyConfig(**cfg)
+    """The sampler a pair file was drawn with (its `sampler` attribute)."""
+    return HomographyConfig.from_dict(json.loads(attrs["sampler"]))
 
 
 def _photo_size(path: str) -> tuple[int, int]:
     """(W, H) of a photo as `prepare` sampled it (after EXIF rotation; decoded at reduced size: only the size
     is needed)."""
-    from .prepare import source_size
-
     try:
         return source_size(*decode_image(path)[1])
     except ImageError as e:
