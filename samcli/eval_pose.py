@@ -38,8 +38,7 @@ def pose(
     import json
 
     from sam.eval.pose import (RANSAC_METHODS, evaluate_pose, megadepth_samples, pairs_file_samples, pose_report,
-                               read_pose_pairs, score_pose)
-    from sam.io.hloc import root_attrs
+                               read_pose_pairs)
     from sam.eval.report import save_report
     from sam.features import build_extractor
     from sam.features.base import require_descriptor_dim
@@ -77,23 +76,14 @@ def pose(
              "sam_matcher_info": json.dumps(m.info, sort_keys=True, default=str), "sam_features": feats,
              "sam_max_keypoints": max_keypoints, "sam_long_side": long_side or 0, "sam_max_pairs": max_pairs or 0,
              "sam_source": json.dumps(source, sort_keys=True)}
-    reuse = predictions is not None and predictions.exists()
-    if reuse:
-        have = root_attrs(predictions)
-        differs = [k.removeprefix("sam_") for k in attrs if str(have.get(k)) != str(attrs[k])]
-        if differs:
-            raise ValueError(f"{predictions} holds predictions of another run ({', '.join(differs)} differ): "
-                             "choose another --predictions path or delete it")
+    reuse = predictions is not None and predictions.exists()  # scored again: no image is read, no matcher runs
     with progress_bar() as bar:
         task = bar.add_task("pose", total=total, info="")
-        if reuse:  # scored again: no image is read, no matcher runs
-            per_pair, t_ransac = score_pose(predictions, ransac_threshold, confidence, ransac)
-            timings = {"features": 0.0, "matching": 0.0, "ransac": t_ransac}
+        per_pair, timings = evaluate_pose(samples, m, extractor, ransac_threshold, confidence, ransac,
+                                          progress=lambda n0, n1: bar.update(task, advance=1, info=n1),
+                                          predictions=predictions, attrs=attrs)
+        if reuse:
             bar.update(task, completed=total)
-        else:
-            per_pair, timings = evaluate_pose(samples, m, extractor, ransac_threshold, confidence, ransac,
-                                              progress=lambda n0, n1: bar.update(task, advance=1, info=n1),
-                                              predictions=predictions, attrs=attrs)
         if not per_pair:  # inside the bar, so that it disappears and the error is the only line
             raise ValueError(f"no pair could be evaluated ({len(skipped)} skipped: {skipped[0][2] if skipped else 'none'})")
     settings = {"matcher": matcher, "matcher_info": m.info, "features": feats, "max_keypoints": max_keypoints,

@@ -3,6 +3,7 @@ of the homography estimated from the matches (RANSAC), for SAM and the baselines
 from __future__ import annotations
 
 import contextlib
+import copy
 import json
 import tempfile
 import time
@@ -74,11 +75,7 @@ def predict_homography_pairs(dataset, matcher, predictions, batch_size: int = 8,
     attrs = _prediction_attrs(matcher, dataset, mask_padding)
     done = set()
     if predictions.exists():
-        have = hloc.root_attrs(predictions)
-        differs = [k for k in attrs if str(have.get(k)) != str(attrs[k])]
-        if differs:
-            raise ValueError(f"{predictions} holds predictions of another run ({', '.join(k.removeprefix('sam_') for k in differs)} "
-                             "differ): choose another --predictions path or delete it")
+        hloc.check_predictions(predictions, attrs)
         with hloc.open_h5(predictions) as f:
             done = {k for k in dataset.keys if k in f and all(d in f[k] for d in hloc.REQUIRED_MATCHES)}
     todo = [i for i, k in enumerate(dataset.keys) if k not in done]
@@ -141,7 +138,8 @@ def evaluate_homography(data, matcher, batch_size: int = 8, max_pairs: int | Non
     the random keypoints that only fill images up to K are hidden from every matcher and ignored by the metrics:
     real use (`samcli match`, `match-pairs`) never pads."""
     dataset = data if isinstance(data, PairDataset) else PairDataset(data, max_pairs)
-    if max_pairs and len(dataset) > max_pairs:
+    if max_pairs and len(dataset) > max_pairs:  # a view of the first pairs: the caller's dataset is left as it is
+        dataset = copy.copy(dataset)
         dataset.keys = dataset.keys[:max_pairs]
     notices = check_compatible(matcher, dataset.attrs, dataset.path)
     t0 = time.perf_counter()

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..cancel import check_cancelled
 from ..features.base import pair_input
+from ..io import hloc
 from .metrics import approximate_auc, pose_auc
 
 THRESHOLDS = (5, 10, 20)
@@ -294,8 +295,6 @@ def predict_pose(samples, matcher, extractor, predictions, attrs: dict | None = 
     import zlib
     from collections import OrderedDict
 
-    from ..io import hloc
-
     timings = {"features": 0.0, "matching": 0.0}
     memo: OrderedDict = OrderedDict()
 
@@ -332,8 +331,6 @@ def predict_pose(samples, matcher, extractor, predictions, attrs: dict | None = 
 def score_pose(predictions, threshold_px: float = 1.0, confidence: float = 0.99999, method: str = "ransac") -> tuple[list[dict], float]:
     """(per-pair records, RANSAC seconds) of stored predictions: no extractor or matcher runs, so re-scoring with
     another RANSAC setting is cheap."""
-    from ..io import hloc
-
     per_pair, t_ransac = [], 0.0
     with hloc.open_h5(predictions) as f:
         for key in sorted(f):
@@ -354,11 +351,16 @@ def score_pose(predictions, threshold_px: float = 1.0, confidence: float = 0.999
 
 def evaluate_pose(samples, matcher, extractor, threshold_px: float = 1.0, confidence: float = 0.99999,
                   method: str = "ransac", progress=None, predictions=None, attrs: dict | None = None) -> tuple[list[dict], dict]:
-    """`predict_pose` into `predictions` (default: a temporary file, removed after), then `score_pose`.
-    -> (per-pair records, seconds per stage)."""
+    """`predict_pose` into `predictions` (default: a temporary file, removed after), then `score_pose`. An existing
+    `predictions` file of the same run (its root `attrs`) is scored again without reading a sample or running the
+    matcher; one of another run is refused. -> (per-pair records, seconds per stage)."""
     import contextlib
     import tempfile
 
+    if predictions is not None and Path(predictions).exists():
+        hloc.check_predictions(predictions, attrs or {})
+        per_pair, t_ransac = score_pose(predictions, threshold_px, confidence, method)
+        return per_pair, {"features": 0.0, "matching": 0.0, "ransac": t_ransac}
     with contextlib.ExitStack() as stack:
         if predictions is None:
             predictions = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sam-pose-"))) / "pose.h5"

@@ -111,6 +111,16 @@ def root_attrs(path) -> dict:
         return {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
 
 
+def check_predictions(path, wanted: dict) -> None:
+    """ValueError unless the root attributes of the existing h5 `path` equal `wanted` (compared as text; a missing key
+    differs): an evaluation's predictions file is reused only by the run that made it."""
+    have = root_attrs(path)
+    differs = [k.removeprefix("sam_") for k in wanted if str(have.get(k)) != str(wanted[k])]
+    if differs:
+        raise ValueError(f"{path} holds predictions of another run ({', '.join(differs)} differ): "
+                         "choose another --predictions path or delete it")
+
+
 # ---------------------------------------------------------------- features.h5
 def features_to_datasets(feats) -> dict:
     """hloc datasets of one image (sam.features.Features or anything with its fields): descriptors stored (D, N)."""
