@@ -1,7 +1,7 @@
 """The match-pairs job: a list of image pairs into hloc's features.h5 / matches.h5 (`samcli match-pairs`), in
 stages joined by those files (hloc style):
 
-1. plan (`plan_job`): check everything that can be checked before writing: the pairs file, the image names (images missing
+1. plan (`read_job_input`, `plan_job`): check everything that can be checked before writing: the pairs file, the image names (images missing
    from both the image folder and features.h5 are listed in one error), existing h5 files (readable, same
    extractor / settings / weights as this run, descriptor size of the model);
 2. extract (`extract_features`) the features of every image that features.h5 lacks, once per image (sam.matching.Matcher.extract:
@@ -162,16 +162,24 @@ def pairs_to_match(pairs: list, matches_path: Path, have: dict) -> tuple[set, li
     return done, from_stored, jobs, reverse_of
 
 
-def plan_job(pairs_path, image_dir, features_path, matches_path, matcher, resize, report: MatchPairsReport) -> JobPlan:
-    """Read and check everything (pairs file, images, existing files' settings and descriptor size) and decide
-    what to extract and match. Raises FileNotFoundError / ValueError (one line) before anything is written."""
-    image_dir, features_path, matches_path = Path(image_dir), Path(features_path), Path(matches_path)
+def read_job_input(pairs_path, image_dir, features_path, matches_path) -> list[tuple[str, str]]:
+    """The pairs of `pairs_path`, after the checks that need no model (pairs file, image folder, two distinct
+    output files): bad input is refused before the model is built."""
     pairs = hloc.read_pairs(pairs_path)
-    report.pairs = len(pairs)
-    if not image_dir.is_dir():
+    if not Path(image_dir).is_dir():
         raise FileNotFoundError(f"image folder not found: {image_dir}")
-    if features_path.resolve() == matches_path.resolve():
+    if Path(features_path).resolve() == Path(matches_path).resolve():
         raise ValueError("--features and --matches must be different files")
+    return pairs
+
+
+def plan_job(pairs: list, pairs_path, image_dir, features_path, matches_path, matcher, resize,
+             report: MatchPairsReport) -> JobPlan:
+    """Check what needs the model and the stored files (images, existing files' settings and descriptor size) and
+    decide what to extract and match, for `pairs` of `read_job_input`. Raises FileNotFoundError / ValueError (one
+    line) before anything is written."""
+    image_dir, features_path, matches_path = Path(image_dir), Path(features_path), Path(matches_path)
+    report.pairs = len(pairs)
     names = list(OrderedDict.fromkeys(n for pair in pairs for n in pair))
     have, stale, dims = stored_features(features_path, names)
     need = [n for n in names if n not in have]
@@ -300,12 +308,10 @@ def match_pairs(pairs_path, image_dir, features_path, matches_path, matcher=None
         batch_size = 1 if str(matcher.device if matcher is not None else device).startswith("cpu") else 8
     if batch_size < 1:
         raise ValueError(f"batch size must be >= 1, not {batch_size}")
-    hloc.read_pairs(pairs_path)  # a bad pairs file is refused before the model is built
-    if not Path(image_dir).is_dir():
-        raise FileNotFoundError(f"image folder not found: {image_dir}")
+    pairs = read_job_input(pairs_path, image_dir, features_path, matches_path)
     if matcher is None:
         matcher = Matcher(weights, max_keypoints, threshold, superpoint_weights=superpoint_weights, device=device, dtype=dtype)
-    plan = plan_job(pairs_path, image_dir, features_path, matches_path, matcher, resize, report)
+    plan = plan_job(pairs, pairs_path, image_dir, features_path, matches_path, matcher, resize, report)
     report.seconds["check"] = time.perf_counter() - t
     for path in (plan.features_path, plan.matches_path):
         remove_stale_temporaries(path)
