@@ -14,7 +14,7 @@ def match(
     image0: Path = typer.Argument(..., help="First image."),
     image1: Path = typer.Argument(..., help="Second image."),
     out: Optional[Path] = typer.Option(None, "--out", help="Picture of the matches (PNG/JPG)."),
-    weights: Optional[Path] = typer.Option(None, "--weights", help="SAM safetensors (default: shipped SIFT model)."),
+    weights: Optional[Path] = typer.Option(None, "--weights", help="SAM safetensors (default: the shipped SAM-ALIKED, weights/sam_aliked.safetensors)."),
     max_keypoints: int = typer.Option(1024, "--max-keypoints", min=1),
     threshold: Optional[float] = typer.Option(None, "--threshold", min=0.0, max=1.0, help="Match threshold θ."),
     resize: Optional[int] = typer.Option(None, "--resize", min=16, help="Resize the long side before extraction."),

@@ -1,6 +1,5 @@
 """MegaDepth: COLMAP reading, overlap, pair sampling, the index, depth ground truth and the dataset."""
 import shutil
-import struct
 
 import numpy as np
 import pytest
@@ -43,64 +42,42 @@ def test_scale_ratio():
     assert np.isnan(pair_scale_ratio((ids, np.ones(5)), (ids + 10, np.ones(5))))
 
 
-def _write_binary(folder, cams, images, points):
-    """COLMAP's binary layout, written independently of the reader under test."""
-    with open(folder / "cameras.bin", "wb") as f:
-        f.write(struct.pack("<Q", len(cams)))
-        for c in cams.values():
-            f.write(struct.pack("<iiQQ", c.id, colmap.CAMERA_MODELS[c.model][0], c.width, c.height))
-            f.write(struct.pack("<" + "d" * len(c.params), *c.params))
-    with open(folder / "images.bin", "wb") as f:
-        f.write(struct.pack("<Q", len(images)))
-        for im in images.values():
-            f.write(struct.pack("<idddddddi", im.id, *im.qvec, *im.tvec, im.camera_id))
-            f.write(im.name.encode() + b"\x00")
-            f.write(struct.pack("<Q", len(im.xys)))
-            for (x, y), p in zip(im.xys, im.point3D_ids):
-                f.write(struct.pack("<ddq", x, y, p))
-    with open(folder / "points3D.bin", "wb") as f:
-        f.write(struct.pack("<Q", len(points)))
-        for p in points.values():
-            f.write(struct.pack("<QdddBBBd", p.id, *p.xyz, 1, 2, 3, 0.5))
-            f.write(struct.pack("<Q", len(p.image_ids)))
-            for i in p.image_ids:
-                f.write(struct.pack("<ii", int(i), 0))
+# A COLMAP text model of COLMAP's legacy layout (no rigs / frames files), written by hand: image 1 has a rotation
+# and a point, image 2 no 2D points, camera 2 a distorted model.
+Q = "0.923380516876639 0.102597835208515 -0.205195670417031 0.307793505625546"  # a unit quaternion (w x y z): (0.9, 0.1, -0.2, 0.3) normalised
+LEGACY_MODEL = {
+    "cameras.txt": "# CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n1 PINHOLE 64 48 50 51 32 24\n"
+                   "2 SIMPLE_RADIAL 64 48 40 31 23 0.01\n",
+    "images.txt": f"1 {Q} 0.1 0.2 0.3 1 a.jpg\n1 2 7 3 4 -1\n2 1 0 0 0 0 0 0 2 sub/b.jpg\n\n"
+                  "3 1 0 0 0 1 1 1 1 c.jpg\n5 6 7\n",
+    "points3D.txt": "7 1 2 3 128 128 128 0.5 1 0 3 0\n",
+}
 
 
-def test_colmap_text_and_binary_agree(tmp_path):
-    R = colmap.qvec_to_rotmat([0.9, 0.1, -0.2, 0.3])
-    np.testing.assert_allclose(colmap.qvec_to_rotmat(colmap.rotmat_to_qvec(R)), R, atol=1e-12)
-    cams = {1: colmap.Camera(1, "PINHOLE", 64, 48, np.array([50.0, 51.0, 32.0, 24.0])),
-            2: colmap.Camera(2, "SIMPLE_RADIAL", 64, 48, np.array([40.0, 31.0, 23.0, 0.01]))}
-    images = {1: colmap.Image(1, colmap.rotmat_to_qvec(R), np.array([0.1, 0.2, 0.3]), 1, "a.jpg",
-                              np.array([[1.0, 2.0], [3.0, 4.0]]), np.array([7, -1])),
-              2: colmap.Image(2, np.array([1.0, 0, 0, 0]), np.zeros(3), 2, "sub/b c.jpg"),  # no 2D points
-              3: colmap.Image(3, np.array([1.0, 0, 0, 0]), np.ones(3), 1, "c.jpg", np.array([[5.0, 6.0]]), np.array([7]))}
-    points = {7: colmap.Point3D(7, np.array([1.0, 2.0, 3.0]), np.array([1, 3]))}
-    (tmp_path / "txt").mkdir()
-    (tmp_path / "bin").mkdir()
-    colmap.write_model_text(tmp_path / "txt", cams, images, points)
-    _write_binary(tmp_path / "bin", cams, images, points)
+def _quaternion_matrix(w, x, y, z):
+    w, x, y, z = np.array([w, x, y, z]) / np.linalg.norm([w, x, y, z])
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def test_colmap_text_and_binary_models_read_the_same(tmp_path):
+    import pycolmap
+
+    (tmp_path / "txt").mkdir(), (tmp_path / "bin").mkdir()
+    for name, text in LEGACY_MODEL.items():
+        (tmp_path / "txt" / name).write_text(text)
+    pycolmap.Reconstruction(str(tmp_path / "txt")).write_binary(str(tmp_path / "bin"))
     for folder in ("txt", "bin"):
-        c, i, p = colmap.read_model(tmp_path / folder)
-        assert c[2].model == "SIMPLE_RADIAL" and c[2].K()[0, 0] == 40.0 and c[1].K()[1, 1] == 51.0
-        assert i[2].name == "sub/b c.jpg" and len(i[2].xys) == 0
-        np.testing.assert_allclose(i[1].R(), R, atol=1e-9)
-        assert i[1].point3D_ids.tolist() == [7, -1] and i[3].point3D_ids.tolist() == [7]
-        assert sorted(p[7].image_ids.tolist()) == [1, 3]
-
-
-def test_colmap_reader_matches_pycolmap(scene, tmp_path):
-    pycolmap = pytest.importorskip("pycolmap")
-    out, _ = scene
-    rec = pycolmap.Reconstruction(str(out / "synthetic" / "dense0" / "sparse"))
-    rec.write_binary(str(tmp_path))
-    cams, images, points = colmap.read_model(tmp_path)  # binary written by COLMAP itself
-    t_cams, t_images, t_points = colmap.read_model(out / "synthetic" / "dense0" / "sparse")
-    assert len(points) == len(t_points) and len(images) == len(t_images)
-    for k, im in images.items():
-        np.testing.assert_allclose(im.pose(), t_images[k].pose(), atol=1e-6)
-        assert sorted(im.point3D_ids[im.point3D_ids >= 0]) == sorted(t_images[k].point3D_ids)
+        views, points = colmap.read_model(tmp_path / folder)
+        assert [v.name for v in views] == ["a.jpg", "c.jpg", "sub/b.jpg"]
+        a, c, b = views
+        np.testing.assert_allclose(a.pose[:3, :3], _quaternion_matrix(*map(float, Q.split())), atol=1e-9)
+        np.testing.assert_allclose(a.pose[:3, 3], [0.1, 0.2, 0.3])
+        np.testing.assert_allclose(c.pose[:3, 3], 1.0)
+        assert a.K[1, 1] == 51.0 and b.K[0, 0] == b.K[1, 1] == 40.0 and b.K[0, 2] == 31.0 and a.size == (64, 48)
+        assert a.point3D_ids.tolist() == [7] and c.point3D_ids.tolist() == [7] and len(b.point3D_ids) == 0
+        np.testing.assert_allclose(points[7], [1, 2, 3])
 
 
 def test_missing_or_malformed_model_is_a_clear_error(tmp_path):
@@ -108,7 +85,7 @@ def test_missing_or_malformed_model_is_a_clear_error(tmp_path):
         colmap.read_model(tmp_path)
     for n in ("cameras", "images", "points3D"):
         (tmp_path / f"{n}.bin").write_bytes(b"\x05\x00")
-    with pytest.raises(colmap.ColmapError, match="truncated"):
+    with pytest.raises(colmap.ColmapError, match="malformed COLMAP model"):
         colmap.read_model(tmp_path)
 
 

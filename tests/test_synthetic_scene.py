@@ -24,32 +24,31 @@ def test_layout_and_colmap_model(scene):
     out, report = scene
     dense = out / "synthetic" / "dense0"
     assert sorted(p.name for p in (dense / "imgs").iterdir()) == [f"view_{k:03d}.png" for k in range(5)]
-    cams, images, points = colmap.read_model(dense / "sparse")
-    assert len(cams) == len(images) == 5 and len(points) == report["points3D"]
+    views, points = colmap.read_model(dense / "sparse")
+    assert len(views) == 5 and len(points) == report["points3D"]
     info = load_scene_info(out / "scene_info" / "synthetic.npz", out)
-    for k, im in enumerate(sorted(images.values(), key=lambda im: im.name)):
-        np.testing.assert_allclose(im.pose(), info.poses[k], atol=1e-9)
-        np.testing.assert_allclose(cams[im.camera_id].K(), info.intrinsics[k], atol=1e-9)
-        assert info.image_paths[k].endswith(im.name)
+    for k, view in enumerate(views):
+        np.testing.assert_allclose(view.pose, info.poses[k], atol=1e-9)
+        np.testing.assert_allclose(view.K, info.intrinsics[k], atol=1e-9)
+        assert info.image_paths[k].endswith(view.name)
 
 
 def test_observations_reproject_exactly_onto_the_depth_maps(scene):
     """Every 3D point of the model projects onto its stored 2D observation, and the depth map there is its z."""
     out, _ = scene
     dense = out / "synthetic" / "dense0"
-    cams, images, points = colmap.read_model(dense / "sparse")
+    views, points = colmap.read_model(dense / "sparse")
     checked = 0
-    for im in images.values():
-        depth = read_depth(dense / "depths" / im.name.replace(".png", ".h5"))
-        K = cams[im.camera_id].K()
-        X = np.stack([points[int(p)].xyz for p in im.point3D_ids]) @ im.R().T + im.tvec
-        uv = X @ K.T
-        np.testing.assert_allclose(uv[:, :2] / uv[:, 2:], im.xys, atol=2e-3)   # COLMAP pixel convention
-        d, valid = sample_depth(depth, im.xys - 0.5)                              # depth maps: OpenCV pixels
+    for view in views:
+        depth = read_depth(dense / "depths" / view.name.replace(".png", ".h5"))
+        X = np.stack([points[int(p)] for p in view.point3D_ids]) @ view.pose[:3, :3].T + view.pose[:3, 3]
+        uv = X @ view.K.T
+        np.testing.assert_allclose(uv[:, :2] / uv[:, 2:], view.xys, atol=2e-3)   # COLMAP pixel convention
+        d, valid = sample_depth(depth, view.xys - 0.5)                              # depth maps: OpenCV pixels
         assert valid.mean() > 0.95
         rel = np.abs(d[valid] - X[valid, 2]) / X[valid, 2]
         assert np.median(rel) < 1e-4 and (rel < 0.01).all()
-        checked += len(im.xys)
+        checked += len(view.xys)
     assert checked > 1000
 
 

@@ -356,7 +356,7 @@ def make_scene(out, views: int = 6, seed: int = 0, size=(640, 480), name: str = 
     for sub in ("imgs", "depths", "sparse"):
         (dense / sub).mkdir(parents=True, exist_ok=True)
     points = surface_points(planes, point_density, rng)
-    images, depth_paths, image_paths, observations = {}, [], [], []
+    model_views, depth_paths, image_paths, observations = [], [], [], []
     for k, view in enumerate(cams):
         img, depth = render(planes, view)
         fname = f"view_{k:03d}.png"
@@ -366,22 +366,18 @@ def make_scene(out, views: int = 6, seed: int = 0, size=(640, 480), name: str = 
             f.create_dataset("depth", data=depth, compression="gzip", compression_opts=1)
         ids, pix = observe(points, view, depth)
         observations.append(ids)
-        images[k + 1] = colmap.Image(k + 1, colmap.rotmat_to_qvec(view.T[:3, :3]), view.T[:3, 3], k + 1, fname,
-                                     pix + 0.5, ids + 1)
+        # COLMAP's pixel convention: the centre of the top-left pixel is (0.5, 0.5)
+        K_pixel_centres = view.K + np.array([[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]])
+        model_views.append(colmap.ModelView(fname, (int(view.size[0]), int(view.size[1])), K_pixel_centres, view.T,
+                                            ids + 1, pix + 0.5))
         image_paths.append(str((dense / "imgs" / fname).relative_to(out)))
         depth_paths.append(str((dense / "depths" / f"view_{k:03d}.h5").relative_to(out)))
         if progress:
             progress()
-    cameras_c = {}
-    for k, view in enumerate(cams):
-        Kc = view.K
-        cameras_c[k + 1] = colmap.Camera(k + 1, "PINHOLE", view.size[0], view.size[1],
-                                         np.array([Kc[0, 0], Kc[1, 1], Kc[0, 2] + 0.5, Kc[1, 2] + 0.5]))
     used = np.unique(np.concatenate(observations)) if observations else np.zeros(0, np.int64)
-    points3D = {int(i) + 1: colmap.Point3D(int(i) + 1, points[i]) for i in used}
-    colmap.write_model_text(dense / "sparse", cameras_c, images, points3D)
+    colmap.write_model(dense / "sparse", model_views, {int(i) + 1: points[i] for i in used})
     overlap = overlap_matrix(observations)
-    K_colmap = np.stack([cameras_c[k + 1].K() for k in range(len(cams))])
+    K_colmap = np.stack([v.K for v in model_views])
     poses = np.stack([v.T for v in cams])
     scale_pts = []
     for k, ids in enumerate(observations):
@@ -403,5 +399,5 @@ def make_scene(out, views: int = 6, seed: int = 0, size=(640, 480), name: str = 
             "planes": [{"name": p.name, "origin": p.origin.tolist(), "u": p.u.tolist(), "v": p.v.tolist()} for p in planes],
             "overlap": overlap.tolist()}
     write_text_atomic(scene_dir / "scene.json", json.dumps(meta, indent=1) + "\n")
-    return {"scene_dir": scene_dir, "views": len(cams), "points3D": len(points3D), "pairs_gt": len(lines),
+    return {"scene_dir": scene_dir, "views": len(cams), "points3D": len(used), "pairs_gt": len(lines),
             "overlap": overlap, "textures": tex_names}

@@ -20,7 +20,7 @@ def decode_meta(meta: dict) -> dict:
 
 def load_sam(path=None, device="cpu", **overrides) -> tuple[SAM, dict]:
     """(SAM in eval mode, decoded metadata: "features", "step", "recipe", ...) from a safetensors file (default:
-    the shipped SIFT weights). `overrides` change inference-only keys such as match_threshold or
+    sam.io.weights.DEFAULT_WEIGHTS, the shipped SAM-ALIKED). `overrides` change inference-only keys such as match_threshold or
     sinkhorn_iterations. ValueError in one line for a file that holds no usable SAM."""
     path = path or DEFAULT_WEIGHTS
     state, meta = read_weights(path)

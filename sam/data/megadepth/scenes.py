@@ -117,25 +117,20 @@ def scene_info_from_colmap(root: Path, scene_dir: Path, name: str | None = None)
     if layout is None:
         raise ColmapError(f"no COLMAP model in {scene_dir}")
     model_dir, image_dirs, depth_dir = layout
-    cameras, images, points3D = read_model(model_dir)
-    xyz = {pid: p.xyz for pid, p in points3D.items()}
+    views, xyz = read_model(model_dir)
     paths, depths, Ks, poses, sizes, pts, skipped = [], [], [], [], [], [], []
-    for im in sorted(images.values(), key=lambda im: im.name):
-        image_path = next((d / im.name for d in image_dirs if (d / im.name).is_file()), None)
+    for view in views:
+        image_path = next((d / view.name for d in image_dirs if (d / view.name).is_file()), None)
         if image_path is None:
-            skipped.append((str(image_dirs[0].relative_to(root) / im.name), "image file missing"))
+            skipped.append((str(image_dirs[0].relative_to(root) / view.name), "image file missing"))
             continue
-        depth_path = depth_dir / (Path(im.name).with_suffix(".h5"))
+        depth_path = depth_dir / (Path(view.name).with_suffix(".h5"))
         reason = check_depth(depth_path)
         if reason:
             skipped.append((str(depth_path.relative_to(root)), reason))
             continue
-        if im.camera_id not in cameras:
-            skipped.append((str(image_path.relative_to(root)), f"unknown camera {im.camera_id}"))
-            continue
-        cam = cameras[im.camera_id]
-        K, T = cam.K(), im.pose()
-        ids = np.array(sorted({int(p) for p in im.point3D_ids if p >= 0 and int(p) in xyz}), np.int64)
+        K, T = view.K, view.pose
+        ids = np.array(sorted({int(p) for p in view.point3D_ids if int(p) in xyz}), np.int64)
         if len(ids):
             X = np.stack([xyz[p] for p in ids]) @ T[:3, :3].T + T[:3, 3]
             z = np.maximum(X[:, 2], 1e-9)
@@ -146,7 +141,7 @@ def scene_info_from_colmap(root: Path, scene_dir: Path, name: str | None = None)
         depths.append(str(depth_path.relative_to(root)))
         Ks.append(K)
         poses.append(T)
-        sizes.append((cam.width, cam.height))
+        sizes.append(view.size)
         pts.append((ids, s))
     n = len(paths)
     return SceneInfo(name or scene_dir.name, paths, depths, np.array(Ks).reshape(n, 3, 3),
