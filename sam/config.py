@@ -13,7 +13,7 @@ from .model.matcher import default_conf as model_default_conf
 DEFAULT_CONFIG = {
     "model": dict(model_default_conf),
     "data": {
-        "train": None,           # h5 pair files (set by --data / --val)
+        "train": None,           # a pair file or a list of them (set by --data, repeatable / --val)
         "val": None,
         "max_train_pairs": None,
         "val_pairs": 200,        # pairs used for the periodic validation

@@ -1,4 +1,4 @@
-"""`samcli eval homography | hpatches | efficiency`: thin commands over sam.eval (pose lives elsewhere)."""
+"""`samcli eval homography | depth-pairs | hpatches | efficiency`: thin commands over sam.eval (pose lives elsewhere)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -94,6 +94,46 @@ def homography(
         s = r["summary"]
         table.add_row(_label(r), *[_fmt(s.get(f"auc@{t}px")) for t in (1, 3, 5, 10)],
                       _fmt(s["precision"]), _fmt(s["recall"]), _fmt(s["f1"]), _fmt(s["matches_per_pair"], 1))
+    console.print(table)
+    console.print(f"report -> {out}")
+
+
+@user_errors
+def depth_pairs(
+    data: Path = typer.Option(..., "--data", help="Depth pair file (samcli prepare depth-pairs), e.g. held-out rendered scenes."),
+    matcher: str = typer.Option("sam", "--matcher", help=MATCHER_HELP),
+    weights: Optional[Path] = typer.Option(None, "--weights", help="SAM safetensors (sam: default shipped weights)."),
+    out: Path = typer.Option(..., "--out", help="JSON report (summary and per-pair rows)."),
+    predictions: Optional[Path] = typer.Option(None, "--predictions", help="hloc matches.h5, written or reused "
+                                               "(default: OUT with .matches.h5): re-scoring never reruns the matcher."),
+    batch_size: int = typer.Option(8, "--batch-size", min=1),
+    ransac_threshold: float = typer.Option(1.0, "--ransac-threshold", min=0.0, help="Pixels (divided by the mean focal)."),
+    match_threshold: Optional[float] = typer.Option(None, "--match-threshold", min=0.0, max=1.0, help="SAM's θ (default: from the weights)."),
+    compare: List[Path] = typer.Option([], "--compare", help="Earlier depth-pairs reports to show in the same table (repeatable)."),
+    device: str = typer.Option("cpu", "--device", help="cpu | cuda"),
+):
+    """Relative pose (AUC at 5/10/20 deg) and P / R / F1 of the depth GT matches on a depth pair file's features."""
+    from sam.data.pairs import PairDataset
+    from sam.eval.baselines import build_matcher
+    from sam.eval.depth_pairs import evaluate_depth_pairs
+    from sam.eval.report import save_report
+
+    others = _load_compare(compare, "depth-pairs")
+    dataset = PairDataset(data)
+    m = build_matcher(matcher, weights, device, match_threshold)
+    with progress_bar() as bar:
+        task = bar.add_task(f"depth pairs · {matcher}", total=len(dataset), info="")
+        report = evaluate_depth_pairs(dataset, m, batch_size, ransac_threshold, progress=lambda n: bar.advance(task, n),
+                                      predictions=predictions or out.with_suffix(".matches.h5"))
+    _notices(report)
+    save_report(report, out)
+    table = compact_table(f"Depth pairs · {data.name} · {report['summary']['pairs']} pairs · pose AUC (deg), "
+                          "P / R / F1 of the GT matches (%)",
+                          ("Matcher", "AUC@5", "AUC@10", "AUC@20", "Prec.", "Recall", "F1", "m/pair"), 1)
+    for r in others + [report]:
+        s = r["summary"]
+        table.add_row(_label(r), *[_fmt(s["auc"][t]) for t in ("5", "10", "20")], _fmt(s["gt_precision"]),
+                      _fmt(s["gt_recall"]), _fmt(s["gt_f1"]), _fmt(s["matches_per_pair"], 1))
     console.print(table)
     console.print(f"report -> {out}")
 
@@ -245,5 +285,6 @@ def pair(
 def register(eval_app: typer.Typer) -> None:
     eval_app.command("pair")(pair)
     eval_app.command("homography")(homography)
+    eval_app.command("depth-pairs")(depth_pairs)
     eval_app.command("hpatches")(hpatches)
     eval_app.command("efficiency")(efficiency)

@@ -8,7 +8,7 @@ import typer
 
 from .common import console, err_console, progress_bar, user_errors
 
-app = typer.Typer(help="Prepare datasets: homography pairs, MegaDepth indices, synthetic scenes, teacher labels.", no_args_is_help=True)
+app = typer.Typer(help="Prepare datasets: homography pairs, MegaDepth indices, depth pairs, synthetic scenes, teacher labels.", no_args_is_help=True)
 
 
 @app.command("homography")
@@ -119,6 +119,35 @@ def megadepth(
             cache = cache_features(out, features_cache, root, long_side or None, num_keypoints, features,
                                    str(superpoint_weights) if superpoint_weights else None, progress=lambda: bar.advance(task))
         console.print(f"features of {cache['images'] - len(cache['failed'])} images -> {features_cache}")
+
+
+@app.command("depth-pairs")
+@user_errors
+def depth_pairs(
+    index: Path = typer.Option(..., "--index", help="Index of samcli prepare megadepth (MegaDepth or rendered scenes)."),
+    out: Path = typer.Option(..., "--out", help="Output pair h5 (depth ground truth, no homography)."),
+    features_cache: Optional[Path] = typer.Option(None, "--features-cache", help="features.h5 of prepare megadepth --features-cache."),
+    features: str = typer.Option("aliked", "--features", help="rootsift | sift | aliked | xfeat | superpoint"),
+    num_keypoints: int = typer.Option(512, "--num-keypoints", min=1),
+    long_side: int = typer.Option(640, "--long-side", min=0, help="Images resized to this long side (0: as stored)."),
+    root: Optional[Path] = typer.Option(None, "--root", help="Dataset root (default: the index's)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the padding keypoints."),
+    superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights"),
+    overwrite: bool = typer.Option(False, "--overwrite"),
+):
+    """Write the pairs of an index, with features and ground truth from depth, as a pair file: for
+    `prepare teacher` and for training beside homography pairs (`train --data H.h5 --data D.h5`)."""
+    from sam.data.megadepth import MegaDepthDataset, write_depth_pairs
+
+    dataset = MegaDepthDataset(index, root=root, long_side=long_side or None, num_keypoints=num_keypoints,
+                               features=features, cache=features_cache, seed=seed,
+                               superpoint_weights=str(superpoint_weights) if superpoint_weights else None)
+    with progress_bar() as bar:
+        task = bar.add_task("pairs", total=len(dataset), info="")
+        report = write_depth_pairs(dataset, out, overwrite, progress=lambda: bar.advance(task))
+    for i, reason in report["failed"][:5]:
+        err_console.print(f"[yellow]skipped:[/] pair {i} ({reason})", highlight=False)
+    console.print(f"{report['pairs']} pairs -> {out}")
 
 
 @app.command("synthetic-scene")

@@ -12,7 +12,7 @@ from .common import console, progress_bar, user_errors
 @user_errors
 def train(
     config: Path = typer.Option(Path("configs/homography.yaml"), "--config", help="YAML config."),
-    data: Optional[Path] = typer.Option(None, "--data", help="Training pairs h5."),
+    data: List[Path] = typer.Option([], "--data", help="Training pair file (repeatable: the files are mixed, e.g. homography + depth pairs)."),
     val: Optional[Path] = typer.Option(None, "--val", help="Validation pairs h5."),
     out: Path = typer.Option(..., "--out", help="Run directory."),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", min=1),
@@ -27,7 +27,7 @@ def train(
 
     cfg = load_config(config, overrides)
     if data:
-        cfg["data"]["train"] = str(data)
+        cfg["data"]["train"] = str(data[0]) if len(data) == 1 else [str(p) for p in data]
     if val:
         cfg["data"]["val"] = str(val)
     if max_steps:

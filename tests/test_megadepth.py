@@ -307,3 +307,50 @@ def test_overlap_matrix_without_scipy(monkeypatch):
     for mod in [m for m in sys.modules if m.startswith("scipy")]:
         monkeypatch.delitem(sys.modules, mod)
     np.testing.assert_array_equal(overlap_matrix(sets), expected)
+
+
+def test_depth_pair_file_holds_the_dataset_items_and_mixes_with_homography_pairs(scene, tmp_path, photo_dir):
+    from sam.data.pairs import PairDataset
+    from sam.data.prepare import prepare_homography
+
+    root, index = scene
+    out = tmp_path / "depth.h5"
+    r = CliRunner().invoke(app, ["prepare", "depth-pairs", "--index", str(index), "--out", str(out),
+                                 "--features", "rootsift", "--num-keypoints", "96", "--long-side", "200"])
+    assert r.exit_code == 0, r.output
+    live = MegaDepthDataset(index, long_side=200, num_keypoints=96)
+    stored = PairDataset(out)
+    assert len(stored) == len(live) and stored.attrs["format"] == "depth"
+    for i in (0, len(live) - 1):
+        a, b = live[i], stored[i]
+        for k in ("keypoints0", "keypoints1", "scores1", "gt_matches0", "gt_matches1", "T_0to1", "K1", "image_size1"):
+            np.testing.assert_array_equal(b[k].numpy(), a[k].numpy(), err_msg=k)
+        np.testing.assert_allclose(b["descriptors0"].numpy(), a["descriptors0"].numpy(), atol=2e-3)  # float16
+    again = CliRunner().invoke(app, ["prepare", "depth-pairs", "--index", str(index), "--out", str(out)])
+    assert again.exit_code != 0 and "exists" in again.output  # never overwritten without --overwrite
+
+    homography = tmp_path / "h.h5"
+    prepare_homography([photo_dir], homography, 4, num_keypoints=96)
+    mix = build_dataset([str(homography), str(out)], {"data": {}})
+    assert len(mix) == 4 + len(live) and mix.attrs["descriptor_dim"] == 128
+    np.testing.assert_array_equal(mix[4]["gt_matches0"].numpy(), stored[0]["gt_matches0"].numpy())
+    batch = collate([mix[0], mix[4]])  # a mixed batch keeps the shared keys only
+    assert "H_0to1" not in batch and "T_0to1" not in batch and batch["gt_matches0"].shape == (2, 96)
+    torch.manual_seed(0)
+    from sam import SAM
+
+    model = SAM(input_dim=128, descriptor_dim=32, n_layers=1, num_heads=2, sinkhorn_iterations=5)
+    loss = model.loss(model(to_model_input(batch)), batch)["total"].mean()
+    assert torch.isfinite(loss)
+    run = tmp_path / "run"  # training on both files, validating on the depth pairs (F1 of the GT matches)
+    r = CliRunner().invoke(app, ["train", "--config", "configs/tiny.yaml", "--data", str(homography), "--data", str(out),
+                                 "--val", str(out), "--out", str(run), "--max-steps", "4", "--quiet"])
+    assert r.exit_code == 0, r.output
+    assert __import__("yaml").safe_load((run / "config.yaml").read_text())["data"]["train"] == [str(homography), str(out)]
+    assert any("f1" in line for line in (run / "metrics.jsonl").read_text().splitlines())
+    aliked = tmp_path / "aliked.h5"
+    with __import__("h5py").File(aliked, "w") as f:  # a part with other descriptors is refused
+        f.attrs.update(schema_version=1, features="aliked", descriptor_dim=128)
+        f.create_group("pairs").create_group("0").create_dataset("x", data=[0])
+    with pytest.raises(ValueError, match="mixes features"):
+        build_dataset([str(out), str(aliked)], {"data": {}})

@@ -5,7 +5,9 @@ DATA_FORMATS = ("pairs", "megadepth")
 
 
 def build_dataset(path, cfg: dict, max_pairs: int | None = None, recombine: bool = False):
-    """The dataset at `path` in the format named by cfg["data"]["format"] (default "pairs").
+    """The dataset at `path` in the format named by cfg["data"]["format"] (default "pairs"); a list of paths is
+    their sam.data.mix.DatasetMix (e.g. homography pairs + depth pairs of `prepare depth-pairs`), `max_pairs`
+    applying to each.
 
     pairs: sam.data.pairs.PairDataset (h5 pair file), or with `recombine` (the training set when
     cfg["data"]["recombine"]["enabled"]) sam.data.views.ViewPairDataset: every two views of a photo.
@@ -13,6 +15,10 @@ def build_dataset(path, cfg: dict, max_pairs: int | None = None, recombine: bool
     superpoint_weights). Both expose `.attrs` with "features" and "descriptor_dim" and return items that
     `sam.data.pairs.collate` stacks.
     """
+    if isinstance(path, (list, tuple)):
+        from .mix import DatasetMix
+
+        return DatasetMix([build_dataset(p, cfg, max_pairs, recombine) for p in path], [str(p) for p in path])
     data_cfg = cfg.get("data", {})
     fmt = data_cfg.get("format") or "pairs"
     if recombine and fmt != "pairs":

@@ -12,7 +12,10 @@ from .prepare import SCHEMA_VERSION
 # written by sam.data.teacher (kept here so that reading a pair file needs no teacher code)
 TEACHER_KEYS = ("teacher_idx0", "teacher_logp0", "teacher_idx1", "teacher_logp1")
 KEYS = ("keypoints0", "keypoints1", "scores0", "scores1", "descriptors0", "descriptors1",
-        "gt_matches0", "gt_matches1", "H_0to1")
+        "gt_matches0", "gt_matches1")
+# the ground truth geometry: a homography (`prepare homography`) or depth pairs' pose and intrinsics
+# (`prepare depth-pairs`, sam.data.megadepth.pair_file)
+GEOMETRY_KEYS = ("H_0to1", "T_0to1", "K0", "K1", "image_size0", "image_size1")
 
 
 def open_pairs(path) -> h5py.File:
@@ -31,7 +34,8 @@ def open_pairs(path) -> h5py.File:
 
 
 class PairDataset(torch.utils.data.Dataset):
-    """Pairs of an h5 file; item i is a dict of tensors (descriptors as float32)."""
+    """Pairs of an h5 file; item i is a dict of tensors (descriptors as float32), with the file's geometry
+    keys (H_0to1 for homography pairs; T_0to1, K0/K1, image_size0/1 for depth pairs)."""
 
     def __init__(self, path, max_pairs: int | None = None):
         self.path = str(path)
@@ -52,19 +56,25 @@ class PairDataset(torch.utils.data.Dataset):
             self._file = h5py.File(self.path, "r")
         g = self._file["pairs"][self.keys[i]]
         item = {k: torch.from_numpy(np.asarray(g[k])) for k in KEYS}
+        for k in GEOMETRY_KEYS:
+            if k in g:
+                item[k] = torch.from_numpy(np.asarray(g[k]))
         for k in TEACHER_KEYS:  # sam.data.teacher labels, where the file has them
             if k in g:
                 item[k] = torch.from_numpy(np.asarray(g[k])).long() if "idx" in k else torch.from_numpy(np.asarray(g[k])).float()
         for k in ("descriptors0", "descriptors1", "keypoints0", "keypoints1", "scores0", "scores1"):
             item[k] = item[k].float()
-        item["image_size"] = torch.tensor([640.0, 480.0])
+        item["image_size"] = item["image_size0"].float() if "image_size0" in item else torch.tensor([640.0, 480.0])
         if "image0" in g:
             item["image_size"] = torch.tensor([float(g["image0"].shape[1]), float(g["image0"].shape[0])])
         return item
 
 
 def collate(items: list[dict]) -> dict:
-    return {k: torch.stack([it[k] for it in items]) for k in items[0]}
+    """Stack the keys that every item has: a batch that mixes homography and depth pairs keeps what both
+    kinds share (features, ground-truth matches, teacher labels) and drops H_0to1 / T_0to1."""
+    keys = [k for k in items[0] if all(k in it for it in items[1:])]
+    return {k: torch.stack([it[k] for it in items]) for k in keys}
 
 
 def to_model_input(batch: dict, mask_padding: bool = False) -> dict:

@@ -81,6 +81,8 @@ def label_pairs(data, out, peer: str = "lightglue", top_k: int = 8, overwrite: b
                 pair = {k: np.asarray(g[k]) for k in ("keypoints0", "keypoints1", "scores0", "scores1", "descriptors0", "descriptors1")}
                 if "image0" in g:
                     size = (float(g["image0"].shape[1]), float(g["image0"].shape[0]))
+                if "image_size0" in g:  # depth pairs (sam.data.megadepth.pair_file)
+                    size = tuple(float(v) for v in np.asarray(g["image_size0"]))
                 for k, v in teacher_targets(teacher, pair, top_k, size).items():
                     if k in g:
                         del g[k]

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import json
 import tempfile
 import time
 from pathlib import Path
@@ -12,12 +11,12 @@ from pathlib import Path
 import numpy as np
 
 from ..cancel import check_cancelled
-from ..data.pairs import PairDataset, collate, ignore_padding, to_model_input
-from ..features.base import require_descriptor_dim
+from ..data.pairs import PairDataset, ignore_padding
 from ..io import hloc
 from ..robust import find_homography
 from ..geometry import homography_corner_error
 from .metrics import homography_match_counts, summarize
+from .predict import check_compatible, predict_pair_file
 
 
 def estimate_homography(kpts0, kpts1, matches0, method="ransac", threshold=3.0):
@@ -43,64 +42,6 @@ def evaluate_pair(kpts0, kpts1, matches0, gt_matches0, H_0to1, image_size=(640, 
 
 AUC_THRESHOLDS = (1, 3, 5, 10)
 TABLE1_COLUMNS = ("auc@1px", "auc@3px", "auc@5px", "auc@10px", "precision", "recall", "f1", "matches_per_pair")
-
-
-def check_compatible(matcher, attrs: dict, source: str) -> list[str]:
-    """Errors (ValueError) for descriptors the matcher cannot take; notices for mere feature-name mismatches."""
-    notices = []
-    dim = attrs.get("descriptor_dim")
-    require_descriptor_dim(dim, matcher.input_dim, source, f"matcher '{matcher.name}'")
-    feats = attrs.get("features")
-    if matcher.features and feats and str(feats) != str(matcher.features):
-        notices.append(f"{source} holds {feats} features but the weights were trained on {matcher.features}")
-    return notices
-
-
-PREDICTIONS_FORMAT = "sam-homography-predictions"
-
-
-def _prediction_attrs(matcher, dataset, mask_padding: bool) -> dict:
-    """What a predictions file was made from: a stored file is reused only for the same matcher, data and padding."""
-    return {"sam_predictions": PREDICTIONS_FORMAT, "sam_matcher": matcher.name,
-            "sam_matcher_info": json.dumps(matcher.info, sort_keys=True, default=str),
-            "sam_data": str(Path(dataset.path).resolve()), "sam_mask_padding": int(bool(mask_padding))}
-
-
-def predict_homography_pairs(dataset, matcher, predictions, batch_size: int = 8, mask_padding: bool = True,
-                             progress=None) -> dict:
-    """Run `matcher` on the pairs of `dataset` into `predictions`, an hloc matches.h5 (one group per pair key,
-    `matches0` / `matching_scores0`; sam.io.hloc), resuming a file of the same matcher, data and padding.
-    Returns {"predicted": pairs run now, "reused": pairs found in the file, "match_ms_per_pair"}."""
-    predictions = Path(predictions)
-    attrs = _prediction_attrs(matcher, dataset, mask_padding)
-    done = set()
-    if predictions.exists():
-        hloc.check_predictions(predictions, attrs)
-        with hloc.open_h5(predictions) as f:
-            done = {k for k in dataset.keys if k in f and all(d in f[k] for d in hloc.REQUIRED_MATCHES)}
-    todo = [i for i, k in enumerate(dataset.keys) if k not in done]
-    writer = hloc.H5Committer(predictions, attrs)
-    t_match = 0.0
-    try:
-        for start in range(0, len(todo), batch_size):
-            check_cancelled()
-            rows = todo[start:start + batch_size]
-            batch = collate([dataset[i] for i in rows])
-            t = time.perf_counter()
-            pred = matcher(to_model_input(batch, mask_padding))
-            t_match += time.perf_counter() - t
-            m0 = pred["matches0"].numpy()
-            s0 = pred["matching_scores0"].numpy() if "matching_scores0" in pred else (m0 >= 0).astype(np.float32)
-            for b, i in enumerate(rows):
-                writer.add(dataset.keys[i], hloc.matches_to_datasets(m0[b], s0[b]))
-            writer.maybe_commit()
-            if progress:
-                progress(len(rows))
-    finally:
-        writer.commit()
-    if progress and done:
-        progress(len(done))
-    return {"predicted": len(todo), "reused": len(done), "match_ms_per_pair": 1000 * t_match / max(1, len(todo))}
 
 
 def score_homography(dataset, predictions, threshold: float = 3.0, ransac: str = "ransac", ransac_threshold: float = 3.0,
@@ -132,7 +73,7 @@ def evaluate_homography(data, matcher, batch_size: int = 8, max_pairs: int | Non
     """Table 1 over an h5 pair file (or a PairDataset): precision / recall / F1 at `threshold` px and the
     AUC of the corner error of the RANSAC homography, for any matcher of `sam.eval.baselines`.
 
-    Two steps joined by a file: `predict_homography_pairs` writes (or reuses) the matches as an hloc matches.h5
+    Two steps joined by a file: `sam.eval.predict.predict_pair_file` writes (or reuses) the matches as an hloc matches.h5
     `predictions` (default: a temporary file, removed after scoring), then `score_homography` scores it; the report
     names the file it scored. `progress(n)` is called after each batch of n pairs. With `mask_padding` (default)
     the random keypoints that only fill images up to K are hidden from every matcher and ignored by the metrics:
@@ -147,7 +88,7 @@ def evaluate_homography(data, matcher, batch_size: int = 8, max_pairs: int | Non
     with contextlib.ExitStack() as stack:
         if not kept:
             predictions = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sam-eval-"))) / "matches.h5"
-        run = predict_homography_pairs(dataset, matcher, predictions, batch_size, mask_padding, progress)
+        run = predict_pair_file(dataset, matcher, predictions, batch_size, mask_padding, progress)
         per_pair, summary = score_homography(dataset, predictions, threshold, ransac, ransac_threshold, auc_thresholds,
                                              mask_padding)
     summary["match_ms_per_pair"] = run["match_ms_per_pair"]
