@@ -48,6 +48,7 @@ DEFAULT_CONFIG = {
         "log_every": 10,
         "val_every": 500,
         "checkpoint_every": 100,
+        "keep_every": None,      # also keep checkpoint_step<N>.safetensors every N steps (for weight averaging)
         "num_threads": None,     # torch intra-op threads (None: torch's default)
         "bf16": "auto",          # autocast of the network: auto (bf16 on AMX/AVX512-BF16 CPUs and CUDA) | true | false
         "compile": False,        # torch.compile (CUDA)

@@ -36,9 +36,12 @@ def _train_cmd(data, val, out, *extra):
 def test_run_directory_contents(tiny_pairs, tmp_path):
     train, val = tiny_pairs
     r = CliRunner().invoke(app, ["train", "--config", str(TINY), "--data", str(train), "--val", str(val),
-                                 "--out", str(tmp_path / "run"), "--max-steps", "6", "--quiet"])
+                                 "--out", str(tmp_path / "run"), "--max-steps", "6", "--quiet", "--set", "train.keep_every=3"])
     assert r.exit_code == 0, r.output
     run = tmp_path / "run"
+    kept = sorted(p.name for p in run.glob("checkpoint_step*.safetensors"))
+    assert kept == ["checkpoint_step0000003.safetensors", "checkpoint_step0000006.safetensors"]
+    assert load_checkpoint(run / kept[0])["step"] == 3
     for name in ("config.yaml", "metrics.jsonl", "checkpoint_last.safetensors", "checkpoint_best.safetensors",
                  "model.safetensors", "curves.png"):
         assert (run / name).is_file(), name

@@ -30,7 +30,9 @@ def load_any(path, match_threshold=None):
     conf = {**ckpt["config"]["model"], **({"match_threshold": match_threshold} if match_threshold is not None else {})}
     model = SAM(conf).eval()
     model.load_state_dict(ckpt["model"])
-    features = str(PairDataset(ckpt["config"]["data"]["train"]).attrs.get("features", "rootsift"))
+    train = ckpt["config"]["data"]["train"]
+    first = train[0] if isinstance(train, list) else train  # a mix shares one kind of features (sam.data.mix)
+    features = str(PairDataset(first).attrs.get("features", "rootsift"))
     return model, {"step": int(ckpt["step"]), "features": features}
 
 

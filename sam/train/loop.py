@@ -1,6 +1,6 @@
 """The training loop: config-driven, exact resume, optional DDP. Used by `samcli train` and ablations.
 
-A run directory holds config.yaml, metrics.jsonl, checkpoint_last.safetensors / checkpoint_best.safetensors (sam.train.checkpoint),
+A run directory holds config.yaml, metrics.jsonl, checkpoint_last.safetensors / checkpoint_best.safetensors (sam.train.checkpoint; checkpoint_step<N> every train.keep_every steps),
 model.safetensors (the final weights) and curves.png.
 """
 from __future__ import annotations
@@ -238,6 +238,10 @@ class Trainer:
         if not dist_utils.is_main(self.rank):
             return
         save_checkpoint(self.out / "checkpoint_last.safetensors", self.model, self.optimizer, self.scheduler, step, self.best_f1, self.cfg)
+        keep = self.cfg["train"].get("keep_every")
+        if keep and step % int(keep) == 0:
+            save_checkpoint(self.out / f"checkpoint_step{step:07d}.safetensors", self.model, self.optimizer, self.scheduler,
+                            step, self.best_f1, self.cfg)
         if best:
             save_checkpoint(self.out / "checkpoint_best.safetensors", self.model, self.optimizer, self.scheduler, step, self.best_f1, self.cfg)
 
@@ -315,7 +319,8 @@ class Trainer:
                 t_last, n_last = time.time(), 0  # validation time is not training throughput
                 if self.quiet:
                     print(f"val step {done}: P {last_val['precision']:.1f} R {last_val['recall']:.1f} F1 {last_val['f1']:.1f}", flush=True)
-            if done % tc["checkpoint_every"] == 0 or done == self.stop_step or is_best:
+            keep = tc.get("keep_every")
+            if done % tc["checkpoint_every"] == 0 or done == self.stop_step or is_best or (keep and done % int(keep) == 0):
                 self._checkpoint(done, best=is_best)
         if main:
             best = self.out / "checkpoint_best.safetensors"
