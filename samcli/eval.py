@@ -154,6 +154,8 @@ def hpatches(
     match_threshold: Optional[float] = typer.Option(None, "--match-threshold", min=0.0, max=1.0),
     superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights"),
     device: str = typer.Option("cpu", "--device"),
+    predictions: Optional[Path] = typer.Option(None, "--predictions", help="h5 of the features and matches, written, "
+                                               "or scored again without running the matcher when it holds this run's (default: OUT with .matches.h5)."),
 ):
     """HPatches (D2-Net protocol): MMA at 1..10 px for illumination / viewpoint / overall, corner-error AUC@1/3/5 px."""
 
@@ -173,7 +175,8 @@ def hpatches(
     with progress_bar() as bar:
         task = bar.add_task(f"hpatches · {matcher}", total=len(seqs), info="")
         report = evaluate_hpatches(root, m, extractor, resize, exclude, ransac_threshold=ransac_threshold,
-                                   progress=lambda name: bar.update(task, advance=1, info=name))
+                                   progress=lambda name: bar.update(task, advance=1, info=name),
+                                   predictions=predictions or out.with_suffix(".matches.h5"))
     _notices(report)
     save_report(report, out)
     reports = others + [report]

@@ -56,6 +56,22 @@ def test_wrong_ground_truth_lowers_accuracy(tree, tmp_path, nn_ratio_report):
     assert r["summary"]["illumination"] == nn_ratio_report["summary"]["illumination"]
 
 
+def test_stored_predictions_score_as_the_in_loop_evaluation(tree, tmp_path, nn_ratio_report):
+    """predict -> h5 -> score: the same report as before, and a second run scores the file without matching."""
+    calls = []
+    nn = build_matcher("nn-ratio")
+    counting = type(nn)(nn.name, lambda data: calls.append(1) or nn(data), nn.input_dim, nn.features, nn.info)
+    stored = tmp_path / "hp.h5"
+    first = evaluate_hpatches(tree, counting, build_extractor("rootsift", 256), predictions=stored)
+    assert len(calls) == 10 and stored.is_file() and not first["predictions_reused"]
+    assert first["summary"] == nn_ratio_report["summary"]
+    again = evaluate_hpatches(tree, counting, build_extractor("rootsift", 256), predictions=stored, ransac_threshold=1.0)
+    assert len(calls) == 10 and again["predictions_reused"]  # no matcher ran
+    assert again["summary"]["overall"]["mma"] == first["summary"]["overall"]["mma"]  # same matches, another RANSAC
+    with pytest.raises(ValueError, match="another run"):  # other keypoints: never scored as these
+        evaluate_hpatches(tree, counting, build_extractor("rootsift", 128), predictions=stored)
+
+
 def test_cli_hpatches_with_tiny_model(tree, tmp_path, nn_ratio_report):
     from sam.eval.report import save_report
 

@@ -10,6 +10,9 @@ D2-Net leaves out 8 sequences whose images exceed 1200x1600 (108 remain: 52 i, 5
 """
 from __future__ import annotations
 
+import contextlib
+import json
+import tempfile
 import time
 from pathlib import Path
 
@@ -19,6 +22,7 @@ from ..cancel import check_cancelled
 from ..features import Features
 from ..features.base import pair_input, require_descriptor_dim
 from ..geometry import homography_corner_error
+from ..io import hloc
 from ..io.images import read_image, resize_long_side
 from .homography import estimate_homography
 from .metrics import mean_matching_accuracy, pose_auc, reprojection_errors
@@ -124,33 +128,82 @@ def summarize_hpatches(per_pair: list[dict], thresholds=MMA_THRESHOLDS, auc_thre
     return out
 
 
+PREDICTIONS_FORMAT = "sam-hpatches-predictions"
+
+
+def predict_hpatches(seqs: list[Path], matcher, extractor, predictions, resize: int | None = None, attrs: dict | None = None,
+                     progress=None) -> dict:
+    """Features and matches of image 1 against 2..6 of every sequence into the h5 `predictions`: one group
+    `<seq>/<k>` per pair with keypoints0/1 (original pixels), matches0, H_0to1 (the sequence's ground truth) and
+    image_size0; root `attrs` record what made it. `progress(seq_name)` after each sequence. -> matching seconds."""
+    writer = hloc.H5Committer(Path(predictions), dict(attrs or {}))
+    t_match = 0.0
+    try:
+        for seq in seqs:
+            check_cancelled()
+            f1 = extract(extractor, _image_path(seq, 1), resize)
+            for k in range(2, 7):
+                fk = extract(extractor, _image_path(seq, k), resize)
+                t = time.perf_counter()
+                m0 = match_features(matcher, f1, fk)
+                t_match += time.perf_counter() - t
+                writer.add(f"{seq.name}/{k}", {"keypoints0": f1.keypoints, "keypoints1": fk.keypoints, "matches0": m0,
+                                               "H_0to1": read_homography(seq / f"H_1_{k}"),
+                                               "image_size0": np.array(f1.image_size)})
+            writer.maybe_commit()
+            if progress:
+                progress(seq.name)
+    finally:
+        writer.commit()
+    return {"matching": t_match}
+
+
+def score_hpatches(predictions, thresholds=MMA_THRESHOLDS, auc_thresholds=AUC_THRESHOLDS, ransac: str = "ransac",
+                   ransac_threshold: float = 3.0) -> tuple[list[dict], dict]:
+    """(per-pair rows, summary) of stored predictions: no extractor or matcher runs."""
+    per_pair = []
+    with hloc.open_h5(predictions) as f:
+        for seq in sorted(f):
+            for k in sorted(f[seq], key=int):
+                check_cancelled()
+                g = f[seq][k]
+                d = {key: np.asarray(g[key]) for key in ("keypoints0", "keypoints1", "matches0", "H_0to1", "image_size0")}
+                errors = reprojection_errors(d["keypoints0"], d["keypoints1"], d["matches0"], d["H_0to1"])
+                H_est, _ = estimate_homography(d["keypoints0"], d["keypoints1"], d["matches0"], ransac, ransac_threshold)
+                per_pair.append({"sequence": seq, "kind": seq[0], "image": int(k),
+                                 "keypoints0": len(d["keypoints0"]), "keypoints1": len(d["keypoints1"]),
+                                 "matches": int(len(errors)), "errors": errors,
+                                 "corner_error": homography_corner_error(H_est, d["H_0to1"], *d["image_size0"])})
+    return per_pair, summarize_hpatches(per_pair, thresholds, auc_thresholds)
+
+
 def evaluate_hpatches(root, matcher, extractor, resize: int | None = None, exclude=D2NET_EXCLUDED,
                       thresholds=MMA_THRESHOLDS, auc_thresholds=AUC_THRESHOLDS, ransac: str = "ransac",
-                      ransac_threshold: float = 3.0, progress=None) -> dict:
-    """Match image 1 against 2..6 in every sequence of `root`; `progress(seq_name)` after each sequence."""
+                      ransac_threshold: float = 3.0, progress=None, predictions=None) -> dict:
+    """Match image 1 against 2..6 in every sequence of `root` (`predict_hpatches` into the h5 `predictions`, default
+    a temporary file), then score the file (`score_hpatches`). A kept `predictions` file of the same matcher,
+    features and sequences is scored again without extracting or matching. `progress(seq_name)` per sequence."""
     seqs = list_sequences(root, exclude)
     require_descriptor_dim(extractor.descriptor_dim, matcher.input_dim, extractor.name, f"matcher '{matcher.name}'")
     notices = []
     if matcher.features and matcher.features != extractor.name:
         notices.append(f"matching {extractor.name} features with weights trained on {matcher.features}")
-    per_pair, t_match, t0 = [], 0.0, time.perf_counter()
-    for seq in seqs:
-        check_cancelled()
-        f1 = extract(extractor, _image_path(seq, 1), resize)
-        for k in range(2, 7):
-            H = read_homography(seq / f"H_1_{k}")
-            fk = extract(extractor, _image_path(seq, k), resize)
-            t = time.perf_counter()
-            m0 = match_features(matcher, f1, fk)
-            t_match += time.perf_counter() - t
-            errors = reprojection_errors(f1.keypoints, fk.keypoints, m0, H)
-            H_est, _ = estimate_homography(f1.keypoints, fk.keypoints, m0, ransac, ransac_threshold)
-            per_pair.append({"sequence": seq.name, "kind": seq.name[0], "image": k,
-                             "keypoints0": len(f1), "keypoints1": len(fk), "matches": int(len(errors)),
-                             "errors": errors, "corner_error": homography_corner_error(H_est, H, *f1.image_size)})
-        if progress:
-            progress(seq.name)
-    summary = summarize_hpatches(per_pair, thresholds, auc_thresholds)
+    attrs = {"sam_predictions": PREDICTIONS_FORMAT, "sam_matcher": matcher.name,
+             "sam_matcher_info": json.dumps(matcher.info, sort_keys=True, default=str), "sam_features": extractor.name,
+             "sam_max_keypoints": int(getattr(extractor, "max_keypoints", 0) or 0), "sam_resize": int(resize or 0),
+             "sam_sequences": json.dumps([str(s.resolve()) for s in seqs])}
+    t0, t_match, reused = time.perf_counter(), 0.0, False
+    kept = predictions is not None
+    with contextlib.ExitStack() as stack:
+        if not kept:
+            predictions = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sam-hpatches-"))) / "hpatches.h5"
+        if Path(predictions).exists():
+            hloc.check_predictions(predictions, attrs)
+            reused = True
+            notices.append(f"scored the stored predictions of {predictions} (no matcher ran)")
+        else:
+            t_match = predict_hpatches(seqs, matcher, extractor, predictions, resize, attrs, progress)["matching"]
+        per_pair, summary = score_hpatches(predictions, thresholds, auc_thresholds, ransac, ransac_threshold)
     rows = [{**{k: v for k, v in p.items() if k != "errors"},
              "accuracy": {str(t): float((p["errors"] <= t).mean()) if len(p["errors"]) else 0.0 for t in thresholds}}
             for p in per_pair]
@@ -158,6 +211,7 @@ def evaluate_hpatches(root, matcher, extractor, resize: int | None = None, exclu
     return {"kind": "hpatches", "matcher": matcher.name, "matcher_info": matcher.info, "root": str(root),
             "features": extractor.name, "max_keypoints": getattr(extractor, "max_keypoints", None), "resize": resize,
             "excluded_sequences": excluded, "notices": notices,
+            "predictions": str(predictions) if kept else None, "predictions_reused": reused,
             "settings": {"mma_thresholds_px": list(thresholds), "auc_thresholds_px": list(auc_thresholds),
                          "ransac": ransac, "ransac_threshold_px": ransac_threshold, "error": "one-way |H p1 - pk|"},
             "summary": summary, "match_ms_per_pair": 1000 * t_match / max(1, len(per_pair)),
