@@ -87,18 +87,7 @@ def match_batch(model, pairs: list[tuple[Features, Features]], device="cpu") -> 
     return out
 
 
-# ---------------------------------------------------------------- provenance checks
-def _check_attrs(path: Path, wanted: dict, what: str) -> None:
-    """ValueError when an existing file records other settings than this run's (files without our
-    attributes, e.g. written by hloc, are accepted)."""
-    have = hloc.root_attrs(path)
-    diff = [k for k in wanted if k in have and str(have[k]) != str(wanted[k])]
-    if diff:
-        theirs = ", ".join(f"{k.removeprefix('sam_')}={have[k]}" for k in diff)
-        ours = ", ".join(f"{k.removeprefix('sam_')}={wanted[k]}" for k in diff)
-        raise ValueError(f"{path} holds {what} made with {theirs}; this run uses {ours}: choose another path or delete it")
-
-
+# ---------------------------------------------------------------- input checks
 def _list_missing(names: list[str], image_dir: Path, pairs_path) -> None:
     missing = [n for n in names if not (image_dir / n).is_file()]
     if missing:
@@ -194,8 +183,8 @@ def plan_job(pairs: list, pairs_path, image_dir, features_path, matches_path, ma
                      "sam_resize": int(resize or 0)}
     match_attrs = {"sam_weights_sha256": file_sha256(matcher.weights),
                    "sam_match_threshold": float(matcher.model.conf["match_threshold"]), **feature_attrs}
-    _check_attrs(features_path, feature_attrs, "features")
-    _check_attrs(matches_path, match_attrs, "matches")
+    hloc.check_provenance(features_path, feature_attrs, "features", foreign_ok=True)
+    hloc.check_provenance(matches_path, match_attrs, "matches", foreign_ok=True)
     done, from_stored, jobs, reverse_of = pairs_to_match(pairs, matches_path, have)
     report.skipped = len(done)
     report.reused_features = len(names) - len(need)

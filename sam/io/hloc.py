@@ -111,14 +111,22 @@ def root_attrs(path) -> dict:
         return {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
 
 
-def check_predictions(path, wanted: dict) -> None:
-    """ValueError unless the root attributes of the existing h5 `path` equal `wanted` (compared as text; a missing key
-    differs): an evaluation's predictions file is reused only by the run that made it."""
+def check_provenance(path, wanted: dict, what: str = "predictions", foreign_ok: bool = False) -> None:
+    """ValueError unless the root attributes of the existing h5 `path` equal `wanted` (compared as text). A missing
+    key differs, except with `foreign_ok` (files without our attributes, e.g. written by hloc, are accepted): an
+    evaluation's predictions are reused only by the run that made them, match-pairs extends hloc's own files."""
     have = root_attrs(path)
-    differs = [k.removeprefix("sam_") for k in wanted if str(have.get(k)) != str(wanted[k])]
-    if differs:
-        raise ValueError(f"{path} holds predictions of another run ({', '.join(differs)} differ): "
-                         "choose another --predictions path or delete it")
+    diff = [k for k in wanted if (k in have or not foreign_ok) and str(have.get(k)) != str(wanted[k])]
+    if diff:
+        theirs = ", ".join(f"{k.removeprefix('sam_')}={have.get(k, '(none)')}" for k in diff)
+        ours = ", ".join(f"{k.removeprefix('sam_')}={wanted[k]}" for k in diff)
+        raise ValueError(f"{path} holds {what} of another run ({theirs}; this run: {ours}): "
+                         "choose another path or delete it")
+
+
+def check_predictions(path, wanted: dict) -> None:
+    """An evaluation's predictions file: every one of `wanted`'s attributes must match (check_provenance)."""
+    check_provenance(path, wanted, "predictions")
 
 
 # ---------------------------------------------------------------- features.h5
