@@ -35,7 +35,16 @@ for s in 5 11 23; do
         --features rootsift --max-keypoints 512 --out "$D/pose_rootsift_$m.json" --overwrite "${extra[@]}" | tail -1
   done
 done
-# 4. the pose columns of README: mean over the three scenes of the exact AUC at 5 / 10 / 20 degrees
+# 4. relative pose and depth GT matches on the 294 depth pairs of 12 held-out rendered scenes (README "Parallax
+#    lever": seeds 200-211 textured with validation photos; data/parallax_val/val.h5), the stored 512 ALIKED keypoints
+if [ -f data/parallax_val/val.h5 ]; then
+  for m in nn-mutual lightglue; do
+    samcli eval depth-pairs --data data/parallax_val/val.h5 --matcher "$m" --out "$R/depth_$m.json" | tail -2 | head -1
+  done
+  samcli eval depth-pairs --data data/parallax_val/val.h5 --matcher sam --weights "$W" --out "$R/depth_sam.json" \
+      --compare "$R/depth_nn-mutual.json" --compare "$R/depth_lightglue.json"
+fi
+# 5. the pose columns of README: mean over the three scenes of the exact AUC at 5 / 10 / 20 degrees
 python - "$R" <<'PY'
 import json, sys
 from pathlib import Path
