@@ -2,21 +2,15 @@
 of the homography estimated from the matches (RANSAC), for SAM and the baselines alike."""
 from __future__ import annotations
 
-import contextlib
 import copy
-import tempfile
-import time
-from pathlib import Path
 
 import numpy as np
 
-from ..cancel import check_cancelled
-from ..data.pairs import PairDataset, ignore_padding
-from ..io import hloc
+from ..data.pairs import PairDataset
 from ..robust import find_homography
 from ..geometry import homography_corner_error
 from .metrics import homography_match_counts, summarize
-from .predict import check_compatible, predict_pair_file
+from .predict import predict_and_score, stored_matches
 
 
 def estimate_homography(kpts0, kpts1, matches0, method="ransac", threshold=3.0):
@@ -49,21 +43,12 @@ def score_homography(dataset, predictions, threshold: float = 3.0, ransac: str =
     """(per-pair rows, summary) of stored predictions against the pair file's ground truth: no network runs, so
     re-scoring with other thresholds is cheap. With `mask_padding`, padding keypoints are ignored by the metrics."""
     per_pair = []
-    with hloc.open_h5(predictions) as f:
-        for i, key in enumerate(dataset.keys):
-            check_cancelled()
-            if key not in f:
-                raise ValueError(f"{predictions} has no prediction for pair {key} of {dataset.path}")
-            item = dataset[i]
-            m0 = hloc.read_match_group(f, key)[0]
-            gt0 = item["gt_matches0"]
-            if mask_padding:
-                gt0 = ignore_padding(gt0[None], item["scores0"][None], item["scores1"][None])[0]
-            w, h = (int(v) for v in item["image_size"].tolist())
-            stats = evaluate_pair(item["keypoints0"].numpy(), item["keypoints1"].numpy(), m0, gt0.numpy(),
-                                  item["H_0to1"].numpy().astype(np.float64), (w, h), threshold, ransac, ransac_threshold)
-            stats["pair"] = key
-            per_pair.append(stats)
+    for key, item, m0, gt0 in stored_matches(dataset, predictions, mask_padding):
+        w, h = (int(v) for v in item["image_size"].tolist())
+        stats = evaluate_pair(item["keypoints0"].numpy(), item["keypoints1"].numpy(), m0, gt0,
+                              item["H_0to1"].numpy().astype(np.float64), (w, h), threshold, ransac, ransac_threshold)
+        stats["pair"] = key
+        per_pair.append(stats)
     return per_pair, summarize(per_pair, auc_thresholds)
 
 
@@ -82,26 +67,12 @@ def evaluate_homography(data, matcher, batch_size: int = 8, max_pairs: int | Non
     if max_pairs and len(dataset) > max_pairs:  # a view of the first pairs: the caller's dataset is left as it is
         dataset = copy.copy(dataset)
         dataset.keys = dataset.keys[:max_pairs]
-    notices = check_compatible(matcher, dataset.attrs, dataset.path)
-    t0 = time.perf_counter()
-    kept = predictions is not None
-    with contextlib.ExitStack() as stack:
-        if not kept:
-            predictions = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sam-eval-"))) / "matches.h5"
-        run = predict_pair_file(dataset, matcher, predictions, batch_size, mask_padding, progress)
-        per_pair, summary = score_homography(dataset, predictions, threshold, ransac, ransac_threshold, auc_thresholds,
-                                             mask_padding)
-    summary["match_ms_per_pair"] = run["match_ms_per_pair"]
-    if run["reused"]:
-        notices.append(f"scored {run['reused']} stored predictions of {predictions} (the matcher ran on {run['predicted']})")
-    return {"kind": "homography", "matcher": matcher.name, "matcher_info": matcher.info, "data": str(dataset.path),
-            "data_features": str(dataset.attrs.get("features", "")), "notices": notices,
-            "predictions": str(predictions) if kept else None,
-            "predictions_reused": run["reused"],
-            "settings": {"threshold_px": threshold, "ransac": ransac, "ransac_threshold_px": ransac_threshold,
-                         "auc_thresholds_px": list(auc_thresholds), "batch_size": batch_size,
-                         "mask_padding": mask_padding},
-            "summary": summary, "time_s": time.perf_counter() - t0, "per_pair": per_pair}
+    report = predict_and_score(dataset, matcher, lambda p: score_homography(dataset, p, threshold, ransac, ransac_threshold,
+                                                                           auc_thresholds, mask_padding),
+                               predictions, batch_size, mask_padding, progress)
+    settings = {"threshold_px": threshold, "ransac": ransac, "ransac_threshold_px": ransac_threshold,
+                "auc_thresholds_px": list(auc_thresholds), "batch_size": batch_size, "mask_padding": mask_padding}
+    return {"kind": "homography", **report, "settings": settings}
 
 
 def table1_row(summary: dict) -> dict:

@@ -3,14 +3,16 @@ the file's stored features, written to an hloc matches.h5 that the scorers read 
 sam.eval.depth_pairs). A stored file is resumed or reused only for the same matcher, data and padding."""
 from __future__ import annotations
 
+import contextlib
 import json
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from ..cancel import check_cancelled
-from ..data.pairs import collate, to_model_input
+from ..data.pairs import collate, ignore_padding, to_model_input
 from ..features.base import require_descriptor_dim
 from ..io import hloc
 
@@ -71,3 +73,39 @@ def predict_pair_file(dataset, matcher, predictions, batch_size: int = 8, mask_p
     if progress and done:
         progress(len(done))
     return {"predicted": len(todo), "reused": len(done), "match_ms_per_pair": 1000 * t_match / max(1, len(todo))}
+
+
+def stored_matches(dataset, predictions, mask_padding: bool = True):
+    """(key, item, matches0 [M], gt_matches0 [M]) of every pair of `dataset` from the matches.h5 `predictions`,
+    for the scorers; with `mask_padding` the padding keypoints' ground truth is ignored (-2)."""
+    with hloc.open_h5(predictions) as f:
+        for i, key in enumerate(dataset.keys):
+            check_cancelled()
+            if key not in f:
+                raise ValueError(f"{predictions} has no prediction for pair {key} of {dataset.path}")
+            item = dataset[i]
+            gt0 = item["gt_matches0"]
+            if mask_padding:
+                gt0 = ignore_padding(gt0[None], item["scores0"][None], item["scores1"][None])[0]
+            yield key, item, hloc.read_match_group(f, key)[0], gt0.numpy()
+
+
+def predict_and_score(dataset, matcher, score, predictions=None, batch_size: int = 8, mask_padding: bool = True,
+                      progress=None) -> dict:
+    """`predict_pair_file` into `predictions` (default: a temporary file, removed after), then `score(predictions)`
+    -> (per_pair, summary). Returns the parts of a report both pair-file evaluations share."""
+    notices = check_compatible(matcher, dataset.attrs, dataset.path)
+    t0 = time.perf_counter()
+    kept = predictions is not None
+    with contextlib.ExitStack() as stack:
+        if not kept:
+            predictions = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sam-eval-"))) / "matches.h5"
+        run = predict_pair_file(dataset, matcher, predictions, batch_size, mask_padding, progress)
+        per_pair, summary = score(predictions)
+    summary["match_ms_per_pair"] = run["match_ms_per_pair"]
+    if run["reused"]:
+        notices.append(f"scored {run['reused']} stored predictions of {predictions} (the matcher ran on {run['predicted']})")
+    return {"matcher": matcher.name, "matcher_info": matcher.info, "data": str(dataset.path),
+            "data_features": str(dataset.attrs.get("features", "")), "notices": notices,
+            "predictions": str(predictions) if kept else None, "predictions_reused": run["reused"],
+            "summary": summary, "time_s": time.perf_counter() - t0, "per_pair": per_pair}
