@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .base import Features, NetworkExtractor, image_key, to_gray
+from .base import Features, NetworkExtractor, image_key
 from .wheels import load_wheel_state
 
 MODELS = ("aliked-n16", "aliked-t16", "aliked-n32", "aliked-n16rot")
@@ -52,21 +52,15 @@ class ALIKEDExtractor(NetworkExtractor):
     def _normalised(keypoints: torch.Tensor, w: int, h: int) -> torch.Tensor:
         return keypoints / keypoints.new_tensor([w - 1, h - 1]) * 2 - 1
 
-    @torch.inference_mode()
-    def extract(self, image, pad_to=None, rng=None) -> Features:
-        gray = to_gray(image)
+    def _detect(self, gray) -> Features:
         h, w = gray.shape
-        if min(h, w) < self.min_side:
-            feats = Features.empty(self.descriptor_dim, (w, h))
-        else:
-            feature_map, score_map = self._dense(gray)
-            kpts, scores, _ = self.net.dkd(score_map)
-            order = torch.argsort(scores[0], descending=True)
-            kn = kpts[0][order]
-            desc = self.net.desc_head(feature_map, [kn])[0][0]
-            px = (kn + 1) / 2 * kn.new_tensor([w - 1, h - 1])
-            feats = Features.from_tensors(px, scores[0][order], desc, (w, h))
-        return self.padded(gray, feats, pad_to, rng)
+        feature_map, score_map = self._dense(gray)
+        kpts, scores, _ = self.net.dkd(score_map)
+        order = torch.argsort(scores[0], descending=True)
+        kn = kpts[0][order]
+        desc = self.net.desc_head(feature_map, [kn])[0][0]
+        px = (kn + 1) / 2 * kn.new_tensor([w - 1, h - 1])
+        return Features.from_tensors(px, scores[0][order], desc, (w, h))
 
     def _describe(self, gray, keypoints):
         h, w = gray.shape

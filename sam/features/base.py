@@ -84,11 +84,28 @@ class Extractor:
 
 
 class NetworkExtractor(Extractor):
-    """A learned extractor (SuperPoint, ALIKED, XFeat): `describe` answers zeros for no keypoints or images
-    smaller than `min_side` pixels, and otherwise samples the network's dense map in `_describe(gray, keypoints)`
-    (keypoints [K, 2] float32 on `self.device` -> descriptors [K, D] tensor)."""
+    """A learned extractor (SuperPoint, ALIKED, XFeat): `extract` answers no keypoints for images smaller than
+    `min_side` pixels and otherwise runs the network's `_detect(gray)` (-> Features in pixels of `gray`);
+    `describe` answers zeros for no keypoints or small images and otherwise samples the network's dense map in
+    `_describe(gray, keypoints)` (keypoints [K, 2] float32 on `self.device` -> descriptors [K, D] tensor)."""
 
     min_side = 32
+
+    def extract(self, image: np.ndarray, pad_to: int | None = None, rng: np.random.Generator | None = None) -> Features:
+        import torch
+
+        gray = to_gray(image)
+        h, w = gray.shape
+        feats = None
+        if min(h, w) >= self.min_side:
+            with torch.inference_mode():
+                feats = self._detect(gray)
+        if feats is None:
+            feats = Features.empty(self.descriptor_dim, (w, h))
+        return self.padded(gray, feats, pad_to, rng)
+
+    def _detect(self, gray: np.ndarray) -> Features | None:
+        raise NotImplementedError
 
     def describe(self, image: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
         import torch

@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .base import Features, NetworkExtractor, image_key, to_gray
+from .base import Features, NetworkExtractor, image_key
 from ..io.weights import torch_load_tensors
 
 CELL = 8           # output stride of the encoder
@@ -178,19 +178,12 @@ class SuperPointExtractor(NetworkExtractor):
             self._cache = (key, self.net(x))
         return self._cache[1]
 
-    @torch.inference_mode()
-    def extract(self, image, pad_to=None, rng=None) -> Features:
-        gray = to_gray(image)
+    def _detect(self, gray) -> Features:
         h, w = gray.shape
-        if min(h, w) < self.min_side:
-            feats = Features.empty(self.descriptor_dim, (w, h))
-        else:
-            semi, desc = self._forward(gray)
-            scores = simple_nms(dense_scores(semi), self.nms_radius)[0]
-            kpts, s = select_keypoints(scores, self.keypoint_threshold, self.remove_borders, self.max_keypoints)
-            d = sample_descriptors(kpts, desc)
-            feats = Features.from_tensors(kpts, s, d, (w, h))
-        return self.padded(gray, feats, pad_to, rng)
+        semi, desc = self._forward(gray)
+        scores = simple_nms(dense_scores(semi), self.nms_radius)[0]
+        kpts, s = select_keypoints(scores, self.keypoint_threshold, self.remove_borders, self.max_keypoints)
+        return Features.from_tensors(kpts, s, sample_descriptors(kpts, desc), (w, h))
 
     def _describe(self, gray, keypoints):
         return sample_descriptors(keypoints, self._forward(gray)[1])

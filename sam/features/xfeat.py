@@ -8,7 +8,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from .base import Features, NetworkExtractor, image_key, to_gray
+from .base import Features, NetworkExtractor, image_key
 from .wheels import load_wheel_state
 
 
@@ -32,17 +32,13 @@ class XFeatExtractor(NetworkExtractor):
     def _tensor(self, gray):
         return torch.from_numpy(gray).to(self.device, torch.float32)[None, None] / 255.0
 
-    @torch.inference_mode()
-    def extract(self, image, pad_to=None, rng=None) -> Features:
-        gray = to_gray(image)
+    def _detect(self, gray) -> Features | None:
         h, w = gray.shape
-        out = self.xfeat.detectAndCompute(self._tensor(gray))[0] if min(h, w) >= self.min_side else None
-        if out is None or len(out["keypoints"]) == 0:
-            feats = Features.empty(self.descriptor_dim, (w, h))
-        else:
-            s = out["scores"].float()
-            feats = Features.from_tensors(out["keypoints"], s / s.max().clamp(min=1e-8), out["descriptors"], (w, h))
-        return self.padded(gray, feats, pad_to, rng)
+        out = self.xfeat.detectAndCompute(self._tensor(gray))[0]
+        if len(out["keypoints"]) == 0:
+            return None
+        s = out["scores"].float()
+        return Features.from_tensors(out["keypoints"], s / s.max().clamp(min=1e-8), out["descriptors"], (w, h))
 
     def _describe(self, gray, kp):
         """Descriptors sampled from the dense map as `detectAndCompute` samples its keypoints."""
