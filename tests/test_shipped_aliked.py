@@ -32,7 +32,7 @@ def test_weights_record_their_features():
 
 def test_graf_standing_against_aliked_mutual_nn_and_lightglue(graf_rows):
     """The measured standing of the shipped CPU run (README, Results), guarded as such: on graf it is more
-    precise than ALIKED mutual NN (60.5 against 56.7 %) with fewer correct matches (224 against 279), below
+    precise than ALIKED mutual NN (60.9 against 56.7 %) with fewer correct matches (227 against 279), below
     pretrained LightGlue (323 correct, 69.6 %), with a usable homography. The issue's goal (more correct
     matches than LightGlue at no lower precision) is not reached."""
     sam, nn, lg = graf_rows["sam"], graf_rows["nn-mutual"], graf_rows["lightglue"]
