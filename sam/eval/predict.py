@@ -28,7 +28,7 @@ def check_compatible(matcher, attrs: dict, source: str) -> list[str]:
     return notices
 
 
-PREDICTIONS_FORMAT = "sam-homography-predictions"
+PREDICTIONS_FORMAT = "sam-homography-predictions"  # for depth pairs too: the name files written earlier carry
 
 
 def _prediction_attrs(matcher, dataset, mask_padding: bool) -> dict:
@@ -39,7 +39,7 @@ def _prediction_attrs(matcher, dataset, mask_padding: bool) -> dict:
 
 
 def predict_pair_file(dataset, matcher, predictions, batch_size: int = 8, mask_padding: bool = True,
-                             progress=None) -> dict:
+                      progress=None) -> dict:
     """Run `matcher` on the pairs of `dataset` into `predictions`, an hloc matches.h5 (one group per pair key,
     `matches0` / `matching_scores0`; sam.io.hloc), resuming a file of the same matcher, data and padding.
     Returns {"predicted": pairs run now, "reused": pairs found in the file, "match_ms_per_pair"}."""
