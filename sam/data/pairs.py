@@ -15,7 +15,18 @@ KEYS = ("keypoints0", "keypoints1", "scores0", "scores1", "descriptors0", "descr
         "gt_matches0", "gt_matches1")
 # the ground truth geometry: a homography (`prepare homography`) or depth pairs' pose and intrinsics
 # (`prepare depth-pairs`, sam.data.megadepth.pair_file)
-GEOMETRY_KEYS = ("H_0to1", "T_0to1", "K0", "K1", "image_size0", "image_size1")
+DEPTH_KEYS = ("T_0to1", "K0", "K1", "image_size0", "image_size1")
+GEOMETRY_KEYS = ("H_0to1", *DEPTH_KEYS)
+DEFAULT_IMAGE_SIZE = (640.0, 480.0)  # the views of `prepare homography` when the file stores no images
+
+
+def image_sizes(group: h5py.Group) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(W, H) of both views of a pair group: stored sizes (depth pairs), else the stored images, else the default."""
+    if "image_size0" in group:
+        return tuple(tuple(float(v) for v in np.asarray(group[f"image_size{i}"])) for i in (0, 1))
+    if "image0" in group:
+        return tuple((float(group[f"image{i}"].shape[1]), float(group[f"image{i}"].shape[0])) for i in (0, 1))
+    return DEFAULT_IMAGE_SIZE, DEFAULT_IMAGE_SIZE
 
 
 def open_pairs(path) -> h5py.File:
@@ -64,9 +75,7 @@ class PairDataset(torch.utils.data.Dataset):
                 item[k] = torch.from_numpy(np.asarray(g[k])).long() if "idx" in k else torch.from_numpy(np.asarray(g[k])).float()
         for k in ("descriptors0", "descriptors1", "keypoints0", "keypoints1", "scores0", "scores1"):
             item[k] = item[k].float()
-        item["image_size"] = item["image_size0"].float() if "image_size0" in item else torch.tensor([640.0, 480.0])
-        if "image0" in g:
-            item["image_size"] = torch.tensor([float(g["image0"].shape[1]), float(g["image0"].shape[0])])
+        item["image_size"] = torch.tensor(image_sizes(g)[0])
         return item
 
 

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from ..io.atomic import atomic_output
-from .pairs import TEACHER_KEYS, open_pairs
+from .pairs import DEFAULT_IMAGE_SIZE, TEACHER_KEYS, image_sizes, open_pairs
 
 __all__ = ["TEACHER_KEYS", "label_pairs", "sparse_rows", "teacher_targets"]
 
@@ -38,8 +38,9 @@ def sparse_rows(log_p: torch.Tensor, top_k: int) -> tuple[np.ndarray, np.ndarray
     return idx.numpy().astype(np.int16), logp.clamp(min=-60).numpy().astype(np.float16)
 
 
-def teacher_targets(teacher, pair: dict, top_k: int = 8, image_size=(640.0, 480.0)) -> dict:
-    """The four TEACHER_KEYS arrays of one pair (numpy in, numpy out); padding rows get idx -1."""
+def teacher_targets(teacher, pair: dict, top_k: int = 8, image_sizes=(DEFAULT_IMAGE_SIZE, DEFAULT_IMAGE_SIZE)) -> dict:
+    """The four TEACHER_KEYS arrays of one pair (numpy in, numpy out; `image_sizes`: (W, H) of both views);
+    padding rows get idx -1."""
     real0, real1 = pair["scores0"] > 0, pair["scores1"] > 0
     i0, i1 = np.nonzero(real0)[0], np.nonzero(real1)[0]
     M, N = len(real0), len(real1)
@@ -47,8 +48,9 @@ def teacher_targets(teacher, pair: dict, top_k: int = 8, image_size=(640.0, 480.
            "teacher_idx1": np.full((N, top_k), -1, np.int16), "teacher_logp1": np.full((N, top_k + 1), -60, np.float16)}
     if len(i0) == 0 or len(i1) == 0:
         return out
-    log_p = teacher.log_assignment(pair["keypoints0"][i0], pair["descriptors0"][i0].astype(np.float32), image_size,
-                                   pair["keypoints1"][i1], pair["descriptors1"][i1].astype(np.float32), image_size)
+    size0, size1 = image_sizes
+    log_p = teacher.log_assignment(pair["keypoints0"][i0], pair["descriptors0"][i0].astype(np.float32), size0,
+                                   pair["keypoints1"][i1], pair["descriptors1"][i1].astype(np.float32), size1)
     for side, rows_of, cols_of, lp in ((0, i0, i1, log_p), (1, i1, i0, log_p.t())):
         idx, logp = sparse_rows(lp, top_k)
         valid = idx >= 0
@@ -69,7 +71,6 @@ def label_pairs(data, out, peer: str = "lightglue", top_k: int = 8, overwrite: b
         raise ValueError("--out must differ from --data (the input is never modified)")
     with open_pairs(data) as f:
         keys = sorted(f["pairs"].keys())
-    size = (640.0, 480.0)
     teacher = LightGlueTeacher(peer)
     with atomic_output(out) as tmp:
         shutil.copyfile(data, tmp)
@@ -79,11 +80,7 @@ def label_pairs(data, out, peer: str = "lightglue", top_k: int = 8, overwrite: b
             for n, key in enumerate(keys):
                 g = f["pairs"][key]
                 pair = {k: np.asarray(g[k]) for k in ("keypoints0", "keypoints1", "scores0", "scores1", "descriptors0", "descriptors1")}
-                if "image0" in g:
-                    size = (float(g["image0"].shape[1]), float(g["image0"].shape[0]))
-                if "image_size0" in g:  # depth pairs (sam.data.megadepth.pair_file)
-                    size = tuple(float(v) for v in np.asarray(g["image_size0"]))
-                for k, v in teacher_targets(teacher, pair, top_k, size).items():
+                for k, v in teacher_targets(teacher, pair, top_k, image_sizes(g)).items():
                     if k in g:
                         del g[k]
                     g.create_dataset(k, data=v)

@@ -17,9 +17,8 @@ import numpy as np
 
 from ...cancel import check_cancelled
 from ...io.atomic import atomic_output
+from ..pairs import DEPTH_KEYS
 from ..prepare import SCHEMA_VERSION
-
-DEPTH_KEYS = ("T_0to1", "K0", "K1", "image_size0", "image_size1")
 
 
 def write_depth_pairs(dataset, out, overwrite: bool = False, progress=None) -> dict:
