@@ -180,7 +180,7 @@ def plan_job(pairs: list, pairs_path, image_dir, features_path, matches_path, ma
         require_descriptor_dim(dim, input_dim, f"{features_path} (e.g. '{n}')", "the model",
                                ": choose another --features path or delete it")
     feature_attrs = {"sam_extractor": matcher.extractor.name, "sam_max_keypoints": int(matcher.extractor.max_keypoints),
-                     "sam_resize": int(resize or 0)}
+                     "sam_resize": matcher.long_side(resize)}
     match_attrs = {"sam_weights_sha256": file_sha256(matcher.weights),
                    "sam_match_threshold": float(matcher.model.conf["match_threshold"]), **feature_attrs}
     hloc.check_provenance(features_path, feature_attrs, "features", foreign_ok=True)

@@ -136,6 +136,15 @@ class Matcher:
         require_descriptor_dim(self.extractor.descriptor_dim, input_dim, self.features,
                                f"the model of {self.weights.name}" if matcher == "sam" else f"matcher '{matcher}'")
 
+    def long_side(self, resize: int | None = None) -> int:
+        """The long side (px) images larger than it are downscaled to: `resize`, or with None the extractor's
+        matching size (1024 for learned features, 1600 for SIFT), with 0 the original size up to MAX_IMAGE_SIDE."""
+        if resize is None:
+            return self.extractor.matching_long_side
+        if 0 < resize < 16:
+            raise ValueError(f"resize {resize}: give a long side of at least 16 px, or 0 for the original size")
+        return int(resize) or MAX_IMAGE_SIDE
+
     def extract(self, image: np.ndarray, resize: int | None = None, notices: list | None = None,
                 original_size: tuple[int, int] | None = None) -> Features:
         """Features in the pixels of the original image, whatever resizing happens inside. `original_size`
@@ -145,7 +154,7 @@ class Matcher:
         W, H = original_size or (w, h)
         if h < 2 or w < 2:
             raise ValueError(f"image of {W}x{H} pixels is too small to match")
-        long_side = resize or (MAX_IMAGE_SIDE if max(h, w) > MAX_IMAGE_SIDE else None)
+        long_side = self.long_side(resize)
         small, scale = resize_long_side(gray, long_side)
         if (scale != 1.0 or (W, H) != (w, h)) and notices is not None and not resize:
             notices.append(f"image of {W}x{H} resized to {small.shape[1]}x{small.shape[0]} for matching")

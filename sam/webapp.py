@@ -110,8 +110,8 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
               save_format: str = "npz", weights=None, matcher: str = "SAM", features: str = "auto"):
     """Match two image files and draw them.
 
-    image0, image1: paths of the uploads. resize: long side in px before extraction (0 = original size;
-    larger than 2000 px (MAX_IMAGE_SIDE) is always downscaled). matcher: a label of MATCHER_CHOICES (or its
+    image0, image1: paths of the uploads. resize: long side in px that larger images are downscaled to before
+    extraction (0 = the features' matching size, sam.matching.Matcher.long_side: 1024 px for learned features). matcher: a label of MATCHER_CHOICES (or its
     name); features: one of FEATURE_CHOICES. Returns (matches picture [H, W, 3] RGB, group picture
     [H, W', 3] RGB (None for matchers without groups), statistics dict, path of the saved matches).
     Bad input raises gr.Error (shown in the page); notices become gr.Info / gr.Warning.
@@ -163,7 +163,7 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     stats["inlier_ratio"] = round(stats["inliers"] / stats["matches"], 3) if stats["inliers"] is not None and stats["matches"] else None
     stats["parameters"] = {"max_keypoints": max_keypoints, "match_threshold": match_threshold, "ransac": ransac,
                            "ransac_threshold": ransac_threshold if ransac != "none" else None,
-                           "resize": resize if resize >= 16 else None,
+                           "resize": matcher.long_side(resize if resize >= 16 else None),
                            "weights": Path(matcher.weights).name if matcher.weights else "pretrained",
                            "matcher": matcher_name, "features": matcher.features}
     # keypoints in group 0 (SAM only)
@@ -245,7 +245,8 @@ def build_demo(weights=None) -> gr.Blocks:
                 with gr.Accordion("More options", open=False):
                     resize = gr.Number(0, minimum=0, maximum=MAX_IMAGE_SIDE, step=16, precision=0,
                                        label="Resize long side (px)",
-                                       info=f"0 = original size; images over {MAX_IMAGE_SIDE} px are always downscaled")
+                                       info="larger images are downscaled to it; 0 = the features' matching size "
+                                            "(1024 px for learned features, 1600 for SIFT)")
                     save_format = gr.Radio(list(SAVE_FORMATS), value="npz", label="Download matches as")
                 run = gr.Button("Match", variant="primary", elem_id="run-button")
         summary_out = gr.Markdown("Upload two images, or click the example, then press **Match**.", elem_id="headline")

@@ -64,6 +64,27 @@ def test_keypoints_in_original_pixels_when_resized(name, graf):
     assert np.median(d) < 2.0, np.median(d)
 
 
+@pytest.mark.parametrize("name", LEARNED)
+def test_large_images_are_extracted_at_the_features_matching_size(name, graf):
+    """Without --resize an image larger than the extractor's matching size (1024 px for learned features) is
+    extracted at that size, with a notice, keypoints in original pixels; resize 0 keeps the original size."""
+    h, w = graf.shape
+    big = cv2.resize(graf, (2 * w, 2 * h), interpolation=cv2.INTER_LINEAR)
+    matcher = Matcher(matcher="nn-mutual", features=name, max_keypoints=256)
+    assert matcher.long_side() == 1024 and matcher.long_side(0) == 2000 and matcher.long_side(700) == 700
+    notices = []
+    default = matcher.extract(big, notices=notices)
+    at_1024 = matcher.extract(big, resize=1024)
+    assert np.array_equal(default.keypoints, at_1024.keypoints) and np.array_equal(default.descriptors, at_1024.descriptors)
+    small_w, small_h = round(2 * w * 1024 / (2 * max(w, h))), round(2 * h * 1024 / (2 * max(w, h)))
+    assert notices == [f"image of {2 * w}x{2 * h} resized to {small_w}x{small_h} for matching"]
+    original = matcher.extract(big, resize=0)  # 1600 px: under MAX_IMAGE_SIDE, so not resized
+    assert original.image_size == default.image_size == (2 * w, 2 * h)
+    assert not np.array_equal(original.keypoints, default.keypoints)
+    with pytest.raises(ValueError, match="at least 16 px"):
+        matcher.extract(big, resize=8)
+
+
 def test_lightglue_beats_aliked_mutual_nn_on_graf():
     extractor = build_extractor("aliked", 1024)
     rows = {name: evaluate_image_pair(ASSETS / "graf1.png", ASSETS / "graf3.png", ASSETS / "H1to3p.xml",

@@ -292,7 +292,7 @@ def test_huge_image_is_decoded_reduced_and_matched_in_original_pixels(files, cap
     save = tmp_path / "m.json"
     result, native = invoke(["match", big, files["a"], "--weights", files["w"], "--save", save, "--max-keypoints", "256"], capfd)
     assert result.exit_code == 0, result.output
-    assert result.stderr.strip().splitlines() == ["notice: image of 12000x9000 resized to 2000x1500 for matching"]
+    assert result.stderr.strip().splitlines() == ["notice: image of 12000x9000 resized to 1600x1200 for matching"]  # SIFT's matching size
     doc = json.loads(save.read_text())
     k0 = np.array(doc["keypoints0"])
     assert doc["image_size0"] == [12000, 9000]

@@ -52,6 +52,9 @@ class Extractor:
 
     name = "base"
     descriptor_dim = 0
+    # Long side (px) that images larger than it are downscaled to before extraction unless the caller says
+    # otherwise (hloc's `resize_max` for these features: 1600 for SIFT; the networks below set 1024).
+    matching_long_side = 1600
 
     def extract(self, image: np.ndarray, pad_to: int | None = None, rng: np.random.Generator | None = None) -> Features:
         raise NotImplementedError
@@ -90,6 +93,9 @@ class NetworkExtractor(Extractor):
     `_describe(gray, keypoints)` (keypoints [K, 2] float32 on `self.device` -> descriptors [K, D] tensor)."""
 
     min_side = 32
+    # hloc's and LightGlue's size for learned features; on 1600x1200 rendered scenes SAM-ALIKED's pose AUC@10 is
+    # higher at 1024 than at the original size or 640 (README "Image size"), at 2.4x less extraction time.
+    matching_long_side = 1024
 
     def extract(self, image: np.ndarray, pad_to: int | None = None, rng: np.random.Generator | None = None) -> Features:
         import torch

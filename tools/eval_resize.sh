@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Which extraction size to match large images at: relative pose on rendered scenes of 1600x1200 pixels (seeds
+# 200-203, textured with the 46 validation photos only), 1024 ALIKED keypoints, SAM-ALIKED and LightGlue, with
+# the images' long side at their original size (0), 1024 and 640 pixels. Reports: runs/eval_resize/.
+set -euo pipefail
+D=${D:-data/hires_val}
+R=runs/eval_resize
+mkdir -p "$R"
+for s in 200 201 202 203; do
+  [ -f "$D/scene$s/pairs_gt.txt" ] || samcli prepare synthetic-scene --out "$D" --views 9 --seed "$s" --size 1600 1200 \
+      --name "scene$s" --textures data/val_photos >/dev/null
+done
+for size in 0 1024 640; do
+  for m in sam lightglue; do
+    for s in 200 201 202 203; do
+      samcli eval pose --pairs "$D/scene$s/pairs_gt.txt" --image-dir "$D/scene$s/dense0/imgs" --matcher "$m" \
+          --features aliked --max-keypoints 1024 --resize "$size" --out "$R/scene${s}_${m}_$size.json" --overwrite | tail -1
+    done
+  done
+done
+python - "$R" <<'PY'
+import json, sys
+from pathlib import Path
+root = Path(sys.argv[1])
+for size in (0, 1024, 640):
+    for m in ("sam", "lightglue"):
+        aucs = [json.loads((root / f"scene{s}_{m}_{size}.json").read_text())["summary"]["auc"] for s in (200, 201, 202, 203)]
+        print(f"long side {size or 'original'} {m}: pose AUC@5/10/20 " + " / ".join(f"{sum(a[t] for a in aucs) / len(aucs):.1f}" for t in ("5", "10", "20")))
+PY
