@@ -3,6 +3,7 @@ are an error, so a typo never silently trains the wrong model."""
 from __future__ import annotations
 
 import copy
+import re
 from pathlib import Path
 
 import yaml
@@ -58,8 +59,27 @@ DEFAULT_CONFIG = {
 }
 
 
+class _Loader(yaml.SafeLoader):
+    """YAML that also reads 1e-4 as a float (YAML 1.1's resolver wants a dot: 1.0e-4)."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+               |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+               |\.[0-9_]+(?:[eE][-+][0-9]+)?
+               |[-+]?\.(?:inf|Inf|INF)
+               |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."))
+
+
+def read_yaml(text: str):
+    return yaml.load(text, Loader=_Loader)
+
+
 def merge(base: dict, update: dict, path: str = "") -> dict:
-    """Recursive merge; keys absent from `base` are an error (except under free-form dicts)."""
+    """Recursive merge; keys absent from `base` are an error (except under free-form dicts), and so is text
+    where the default is a number."""
     out = copy.deepcopy(base)
     for k, v in (update or {}).items():
         where = f"{path}{k}"
@@ -68,6 +88,9 @@ def merge(base: dict, update: dict, path: str = "") -> dict:
         if isinstance(out[k], dict) and isinstance(v, dict):
             out[k] = merge(out[k], v, where + ".")
         else:
+            number = (int, float)
+            if isinstance(out[k], number) and not isinstance(out[k], bool) and isinstance(v, str):
+                raise ValueError(f"config key '{where}' takes a number, not '{v}'")
             out[k] = v
     return out
 
@@ -77,7 +100,7 @@ def parse_override(item: str) -> dict:
     if "=" not in item:
         raise ValueError(f"override '{item}' must look like key.sub=value")
     key, value = item.split("=", 1)
-    nested = yaml.safe_load(value) if value != "" else None
+    nested = read_yaml(value) if value != "" else None
     for part in reversed(key.strip().split(".")):
         nested = {part: nested}
     return nested
@@ -89,7 +112,7 @@ def load_config(path=None, overrides=(), base: dict | None = None) -> dict:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"config not found: {path}")
-        cfg = merge(cfg, yaml.safe_load(path.read_text()) or {})
+        cfg = merge(cfg, read_yaml(path.read_text()) or {})
     for item in overrides:
         cfg = merge(cfg, parse_override(item))
     return cfg

@@ -18,7 +18,7 @@ from .model import load_sam
 from .robust import find_fundamental, find_homography
 from .model.matcher import filter_matches
 
-MAX_IMAGE_SIDE = 2000  # larger images are downscaled (with a notice) before feature extraction
+MAX_IMAGE_SIDE = 2000  # the most a long side is extracted at unless --resize asks for more (resize 0 = original size up to it)
 
 
 @dataclass

@@ -188,6 +188,12 @@ def test_config_overrides():
         load_config(TINY, ["model.not_a_key=1"])
     r = CliRunner().invoke(app, ["train", "--config", str(TINY), "--out", "/tmp/x", "--set", "train.nope=1"])
     assert r.exit_code == 1 and "unknown config key" in r.output
+    # 1e-4 is a float (plain YAML 1.1 reads it as text, which reached the optimiser as a string)
+    cfg = load_config(TINY, ["train.lr=1e-4", "train.grad_clip=2E0"])
+    assert cfg["train"]["lr"] == 1e-4 and isinstance(cfg["train"]["lr"], float) and cfg["train"]["grad_clip"] == 2.0
+    r = CliRunner().invoke(app, ["train", "--config", str(TINY), "--out", "/tmp/x", "--set", "train.lr=fast"])
+    assert r.exit_code == 1 and "config key 'train.lr' takes a number, not 'fast'" in r.output
+    assert "Traceback" not in r.output
 
 
 @pytest.mark.slow

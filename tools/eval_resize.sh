@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Which extraction size to match large images at: relative pose on rendered scenes of 1600x1200 pixels (seeds
 # 200-203, textured with the 46 validation photos only), 1024 ALIKED keypoints, SAM-ALIKED and LightGlue, with
-# the images' long side at their original size (0), 1024 and 640 pixels. Reports: runs/eval_resize/.
+# the images' long side at their original size (0), 1024 and 640 pixels; then 2048 keypoints at 1024 pixels.
+# Reports: runs/eval_resize/.
 set -euo pipefail
 D=${D:-data/hires_val}
 R=runs/eval_resize
@@ -18,6 +19,12 @@ for size in 0 1024 640; do
     done
   done
 done
+for m in sam lightglue; do
+  for s in 200 201 202 203; do
+    samcli eval pose --pairs "$D/scene$s/pairs_gt.txt" --image-dir "$D/scene$s/dense0/imgs" --matcher "$m" \
+        --features aliked --max-keypoints 2048 --resize 1024 --out "$R/scene${s}_${m}_1024_k2048.json" --overwrite | tail -1
+  done
+done
 python - "$R" <<'PY'
 import json, sys
 from pathlib import Path
@@ -26,4 +33,7 @@ for size in (0, 1024, 640):
     for m in ("sam", "lightglue"):
         aucs = [json.loads((root / f"scene{s}_{m}_{size}.json").read_text())["summary"]["auc"] for s in (200, 201, 202, 203)]
         print(f"long side {size or 'original'} {m}: pose AUC@5/10/20 " + " / ".join(f"{sum(a[t] for a in aucs) / len(aucs):.1f}" for t in ("5", "10", "20")))
+for m in ("sam", "lightglue"):
+    aucs = [json.loads((root / f"scene{s}_{m}_1024_k2048.json").read_text())["summary"]["auc"] for s in (200, 201, 202, 203)]
+    print(f"long side 1024, 2048 keypoints, {m}: pose AUC@5/10/20 " + " / ".join(f"{sum(a[t] for a in aucs) / len(aucs):.1f}" for t in ("5", "10", "20")))
 PY

@@ -14,9 +14,7 @@ import json
 import time
 from pathlib import Path
 
-import yaml
-
-from ..config import DEFAULT_CONFIG, merge, parse_override
+from ..config import DEFAULT_CONFIG, merge, parse_override, read_yaml
 from .report import load_report, save_report
 
 # name: (config overrides, description). "full" is the paper's model: it is the last row of every table.
@@ -61,7 +59,7 @@ def load_ablation_config(path=None, overrides: dict | None = None) -> dict:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"config not found: {path}")
-        doc = yaml.safe_load(path.read_text()) or {}
+        doc = read_yaml(path.read_text()) or {}
         if not isinstance(doc, dict):
             raise ValueError(f"{path} is not a mapping of ablation settings")
         base = doc.pop("base", {}) or {}
