@@ -111,8 +111,8 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     """Match two image files and draw them.
 
     image0, image1: paths of the uploads. resize: long side in px that larger images are downscaled to before
-    extraction (0 = the features' matching size, sam.matching.Matcher.long_side: 1024 px for learned features). matcher: a label of MATCHER_CHOICES (or its
-    name); features: one of FEATURE_CHOICES. Returns (matches picture [H, W, 3] RGB, group picture
+    extraction (0 = the features' matching size, sam.matching.Matcher.long_side: 1024 px for learned features).
+    matcher: a label of MATCHER_CHOICES (or its name); features: one of FEATURE_CHOICES. Returns (matches picture [H, W, 3] RGB, group picture
     [H, W', 3] RGB (None for matchers without groups), statistics dict, path of the saved matches).
     Bad input raises gr.Error (shown in the page); notices become gr.Info / gr.Warning.
     """

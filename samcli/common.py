@@ -11,6 +11,9 @@ from rich.console import Console
 
 from sam.cancel import Cancelled, cancel_requested, check_cancelled, request_cancel
 
+RESIZE_HELP = ("Downscale larger images to this long side (px) before extraction (default: the features' matching "
+               "size, 1024 for learned features, 1600 for SIFT; 0: the original size up to 2000 px).")
+
 console = Console(stderr=False)
 err_console = Console(stderr=True)
 

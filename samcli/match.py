@@ -6,7 +6,7 @@ from typing import Optional
 
 import typer
 
-from .common import console, err_console, user_errors
+from .common import RESIZE_HELP, console, err_console, user_errors
 
 
 @user_errors
@@ -17,8 +17,7 @@ def match(
     weights: Optional[Path] = typer.Option(None, "--weights", help="SAM safetensors (default: the shipped SAM-ALIKED, weights/sam_aliked.safetensors)."),
     max_keypoints: int = typer.Option(1024, "--max-keypoints", min=1),
     threshold: Optional[float] = typer.Option(None, "--threshold", min=0.0, max=1.0, help="Match threshold θ."),
-    resize: Optional[int] = typer.Option(None, "--resize", min=0,
-                                        help="Downscale larger images to this long side (px) before extraction (default: the features' matching size, 1024 for learned features, 1600 for SIFT; 0: original size up to 2000 px)."),
+    resize: Optional[int] = typer.Option(None, "--resize", min=0, help=RESIZE_HELP),
     ransac: str = typer.Option("homography", "--ransac", help="homography | fundamental | none"),
     ransac_threshold: Optional[float] = typer.Option(None, "--ransac-threshold", min=0.0),
     save: Optional[Path] = typer.Option(None, "--save", help="Write matches to .npz, .json or .h5."),

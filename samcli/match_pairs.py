@@ -6,7 +6,7 @@ from typing import Optional
 
 import typer
 
-from .common import console, err_console, progress_bar, user_errors
+from .common import RESIZE_HELP, console, err_console, progress_bar, user_errors
 
 
 @user_errors
@@ -19,8 +19,7 @@ def match_pairs(
     max_keypoints: int = typer.Option(1024, "--max-keypoints", min=1),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", min=1,
                                              help="Pairs per model call, padded with masks (default: 1 on CPU, 8 on CUDA)."),
-    resize: Optional[int] = typer.Option(None, "--resize", min=0,
-                                        help="Downscale larger images to this long side (px) before extraction (default: the features' matching size, 1024 for learned features, 1600 for SIFT; 0: original size up to 2000 px)."),
+    resize: Optional[int] = typer.Option(None, "--resize", min=0, help=RESIZE_HELP),
     threshold: Optional[float] = typer.Option(None, "--threshold", min=0.0, max=1.0, help="Match threshold θ."),
     superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights", help="superpoint_v1.pth, for SuperPoint models."),
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
