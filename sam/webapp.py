@@ -112,8 +112,9 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
 
     image0, image1: paths of the uploads. resize: long side in px that larger images are downscaled to before
     extraction (0 = the features' matching size, sam.matching.Matcher.long_side: 1024 px for learned features).
-    matcher: a label of MATCHER_CHOICES (or its name); features: one of FEATURE_CHOICES. Returns (matches picture [H, W, 3] RGB, group picture
-    [H, W', 3] RGB (None for matchers without groups), statistics dict, path of the saved matches).
+    matcher: a label of MATCHER_CHOICES (or its name); features: one of FEATURE_CHOICES. Returns (matches picture
+    [H, W, 3] RGB, group picture [H, W', 3] RGB (None for matchers without groups), statistics dict, path of the
+    saved matches).
     Bad input raises gr.Error (shown in the page); notices become gr.Info / gr.Warning.
     """
     (img0, size0), (img1, size1) = _read(image0, "the first image"), _read(image1, "the second image")
@@ -126,6 +127,7 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     ransac_threshold = RANSAC_DEFAULT_THRESHOLD[ransac] if ransac_threshold is None else float(ransac_threshold)
     max_keypoints = DEFAULT_MAX_KEYPOINTS if max_keypoints is None else int(max_keypoints)
     resize = int(resize or 0)
+    resize = resize if resize >= 16 else None  # 0 (and below 16): the features' matching size
     matcher_name = MATCHER_CHOICES.get(matcher or "SAM", matcher)
     if matcher_name not in MATCHER_CHOICES.values():
         raise gr.Error(f"matcher must be one of {', '.join(MATCHER_CHOICES)}, not '{matcher}'")
@@ -141,7 +143,7 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     try:
         matcher = get_matcher(weights or DEFAULT_WEIGHTS, max_keypoints, matcher_name,
                               None if features == "auto" else features)
-        result = matcher.match(img0, img1, resize if resize >= 16 else None, ransac,
+        result = matcher.match(img0, img1, resize, ransac,
                                ransac_threshold if ransac != "none" else None, original_sizes=(size0, size1),
                                match_threshold=match_threshold if matcher.model is not None else None)
     except (ValueError, FileNotFoundError) as e:
@@ -163,7 +165,7 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     stats["inlier_ratio"] = round(stats["inliers"] / stats["matches"], 3) if stats["inliers"] is not None and stats["matches"] else None
     stats["parameters"] = {"max_keypoints": max_keypoints, "match_threshold": match_threshold, "ransac": ransac,
                            "ransac_threshold": ransac_threshold if ransac != "none" else None,
-                           "resize": matcher.long_side(resize if resize >= 16 else None),
+                           "resize": matcher.long_side(resize),
                            "weights": Path(matcher.weights).name if matcher.weights else "pretrained",
                            "matcher": matcher_name, "features": matcher.features}
     # keypoints in group 0 (SAM only)

@@ -38,8 +38,8 @@ def sparse_rows(log_p: torch.Tensor, top_k: int) -> tuple[np.ndarray, np.ndarray
     return idx.numpy().astype(np.int16), logp.clamp(min=-60).numpy().astype(np.float16)
 
 
-def teacher_targets(teacher, pair: dict, top_k: int = 8, image_sizes=(DEFAULT_IMAGE_SIZE, DEFAULT_IMAGE_SIZE)) -> dict:
-    """The four TEACHER_KEYS arrays of one pair (numpy in, numpy out; `image_sizes`: (W, H) of both views);
+def teacher_targets(teacher, pair: dict, top_k: int = 8, sizes=(DEFAULT_IMAGE_SIZE, DEFAULT_IMAGE_SIZE)) -> dict:
+    """The four TEACHER_KEYS arrays of one pair (numpy in, numpy out; `sizes`: (W, H) of both views);
     padding rows get idx -1."""
     real0, real1 = pair["scores0"] > 0, pair["scores1"] > 0
     i0, i1 = np.nonzero(real0)[0], np.nonzero(real1)[0]
@@ -48,7 +48,7 @@ def teacher_targets(teacher, pair: dict, top_k: int = 8, image_sizes=(DEFAULT_IM
            "teacher_idx1": np.full((N, top_k), -1, np.int16), "teacher_logp1": np.full((N, top_k + 1), -60, np.float16)}
     if len(i0) == 0 or len(i1) == 0:
         return out
-    size0, size1 = image_sizes
+    size0, size1 = sizes
     log_p = teacher.log_assignment(pair["keypoints0"][i0], pair["descriptors0"][i0].astype(np.float32), size0,
                                    pair["keypoints1"][i1], pair["descriptors1"][i1].astype(np.float32), size1)
     for side, rows_of, cols_of, lp in ((0, i0, i1, log_p), (1, i1, i0, log_p.t())):
