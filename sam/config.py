@@ -19,6 +19,8 @@ DEFAULT_CONFIG = {
         "max_train_pairs": None,
         "val_pairs": 200,        # pairs used for the periodic validation
         "mask_padding": False,   # hide the random padding keypoints (score 0) from the model and the loss
+        "batch_by_part": False,  # with several training files, every batch from one file: no padding of
+                                 # 512-keypoint pairs to another file's 1024 (sam.train.loop.BatchOrder)
         "recombine": dict(recombine_default_conf),  # train on every two views of a photo (sam.data.views)
         "format": "pairs",       # pairs (h5 of `prepare homography`) | megadepth (index of `prepare megadepth`)
         "megadepth": {           # options of data.format megadepth (sam.data.build_dataset)

@@ -180,6 +180,40 @@ def test_optimizer_key_chooses_the_optimizer(tiny_pairs, tmp_path):
     assert r.exit_code == 1 and "unknown train.optimizer 'lion'" in r.output and "Traceback" not in r.output
 
 
+def test_batch_by_part_draws_every_batch_from_one_file(tiny_pairs, tmp_path):
+    """Two training files (24 + 8 pairs): with data.batch_by_part every batch of the run, on one process and on
+    each of two ranks, holds pairs of one file only, each epoch uses a pair at most once, and the order is a
+    function of the step (resume replays it)."""
+    from sam.train.loop import BatchOrder
+
+    ends = [24, 32]
+    order = BatchOrder(32, 4, seed=3, part_ends=ends)
+    assert order.steps_per_epoch == 6 + 2
+    for epoch in range(3):
+        steps = range(epoch * order.steps_per_epoch, (epoch + 1) * order.steps_per_epoch)
+        batches = [order(s) for s in steps]
+        assert all(len(b) == 4 and len({i >= 24 for i in b}) == 1 for b in batches)
+        flat = [i for b in batches for i in b]
+        assert sorted(flat) == list(range(32))  # both sizes are multiples of the batch: every pair once
+    assert {i >= 24 for b in (order(s) for s in range(8)) for i in b} == {False, True}
+    assert [BatchOrder(32, 4, seed=3, part_ends=ends)(s) for s in (5, 11)] == [order(5), order(11)]
+    ranks = [BatchOrder(32, 2, seed=3, rank=r, world=2, part_ends=ends) for r in (0, 1)]
+    for s in range(12):
+        both = ranks[0](s) + ranks[1](s)
+        assert len(set(both)) == 4 and len({i >= 24 for i in both}) == 1
+    with pytest.raises(ValueError, match="batch_by_part"):
+        BatchOrder(32, 32, seed=0, part_ends=[16, 32])
+
+    train, val = tiny_pairs
+    r = CliRunner().invoke(app, ["train", "--config", str(TINY), "--data", str(train), "--data", str(val),
+                                 "--out", str(tmp_path / "run"), "--max-steps", "8", "--quiet", "--set",
+                                 "data.batch_by_part=true", "--set", "train.log_samples=true"])
+    assert r.exit_code == 0, r.output
+    seen = json.loads((tmp_path / "run" / "samples_rank0.json").read_text())["samples"]
+    batches = [seen[k:k + 2] for k in range(0, len(seen), 2)]
+    assert len(batches) == 8 and all(len({i >= 24 for i in b}) == 1 for b in batches)
+
+
 def test_config_overrides():
     cfg = load_config(TINY, ["model.n_layers=3", "train.lr=0.5", "data.val_pairs=null"])
     assert cfg["model"]["n_layers"] == 3 and cfg["train"]["lr"] == 0.5 and cfg["data"]["val_pairs"] is None

@@ -5,6 +5,7 @@ model.safetensors (the final weights) and curves.png.
 """
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import time
@@ -44,21 +45,44 @@ def lr_factor(step: int, warmup: int, total: int, schedule: str, min_ratio: floa
 
 class BatchOrder:
     """Step -> sample indices, a pure function of (seed, step, rank): resuming at step s replays the data
-    order exactly, and ranks see disjoint shards of each epoch's permutation."""
+    order exactly, and ranks see disjoint shards of each epoch's permutation.
 
-    def __init__(self, n: int, batch_size: int, seed: int, rank: int = 0, world: int = 1):
+    With `part_ends` (the cumulative sizes of a sam.data.mix.DatasetMix) every global batch comes from one part,
+    in a shuffled order of whole batches: collate then pads a batch to its own file's keypoint count only. A part's
+    last incomplete batch is left out of that epoch (another permutation brings those pairs back)."""
+
+    def __init__(self, n: int, batch_size: int, seed: int, rank: int = 0, world: int = 1,
+                 part_ends: list[int] | None = None):
         self.n, self.bs, self.seed, self.rank, self.world = n, batch_size, seed, rank, world
-        self.steps_per_epoch = max(1, (n // world) // batch_size)
+        self.part_ends = list(part_ends) if part_ends else None
         if n // world < batch_size:
             raise ValueError(f"{n} training pairs are fewer than one batch of {batch_size} per process")
+        if self.part_ends:
+            sizes = np.diff([0, *self.part_ends])
+            self.steps_per_epoch = int(sum(s // (batch_size * world) for s in sizes))
+            if self.steps_per_epoch == 0:
+                raise ValueError(f"no training file holds one batch of {batch_size * world} pairs (data.batch_by_part)")
+        else:
+            self.steps_per_epoch = max(1, (n // world) // batch_size)
         self._cache = (None, None)
+
+    def _epoch_order(self, epoch: int) -> list[int]:
+        g = torch.Generator().manual_seed(self.seed * 1_000_003 + epoch)
+        perm = torch.randperm(self.n, generator=g).tolist()
+        if not self.part_ends:
+            return perm[self.rank::self.world]
+        glob = self.bs * self.world
+        parts = [[] for _ in self.part_ends]
+        for i in perm:
+            parts[bisect.bisect_right(self.part_ends, i)].append(i)
+        batches = [p[k:k + glob] for p in parts for k in range(0, len(p) - glob + 1, glob)]
+        flat = [i for j in torch.randperm(len(batches), generator=g).tolist() for i in batches[j]]
+        return flat[self.rank::self.world]  # rank r's step b: the r-th of every `world` items of global batch b
 
     def __call__(self, step: int) -> list[int]:
         epoch, b = divmod(step, self.steps_per_epoch)
         if self._cache[0] != epoch:
-            g = torch.Generator().manual_seed(self.seed * 1_000_003 + epoch)
-            perm = torch.randperm(self.n, generator=g).tolist()
-            self._cache = (epoch, perm[self.rank::self.world])
+            self._cache = (epoch, self._epoch_order(epoch))
         return self._cache[1][b * self.bs:(b + 1) * self.bs]
 
 
@@ -189,7 +213,8 @@ class Trainer:
                              "(add them with samcli prepare teacher)")
         dim = int(self.train_set.attrs.get("descriptor_dim", cfg["model"]["input_dim"]))
         require_descriptor_dim(dim, cfg["model"]["input_dim"], f"the data ({cfg['data']['train']})", "model.input_dim")
-        self.order = BatchOrder(len(self.train_set), tc["batch_size"], tc["seed"], self.rank, self.world)
+        part_ends = getattr(self.train_set, "ends", None) if cfg["data"]["batch_by_part"] else None
+        self.order = BatchOrder(len(self.train_set), tc["batch_size"], tc["seed"], self.rank, self.world, part_ends)
         spe = self.order.steps_per_epoch
         self.total_steps = int(tc["schedule_steps"] or tc["epochs"] * spe)
         self.stop_step = min(self.total_steps, int(tc["max_steps"])) if tc["max_steps"] else self.total_steps
