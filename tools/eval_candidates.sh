@@ -5,7 +5,9 @@
 # (data/kpval, README "Image size"), F1 / AUC@10 on the 390 validation pairs (512 keypoints), relative pose
 # AUC@5/10/20 and GT F1 on the 294 held-out depth pairs (512, README "Parallax lever"), pose AUC@5/10/20 on the
 # four 1600x1200 held-out scenes at 1024 keypoints and 1024 px (README "Image size"). Pretrained LightGlue-ALIKED
-# is scored once on the same data as the reference row ("lightglue").
+# is scored once on the same data as the reference row ("lightglue"). Reports are reused by NAME, so give other
+# weights a new NAME (or R). Data: data/kpval and data/hires_val (tools/eval_resize.sh renders the scenes),
+# data/aliked/val.h5, data/parallax_val/val.h5 (README "Training").
 set -euo pipefail
 R=${R:-runs/cand5}
 mkdir -p "$R"
@@ -45,7 +47,7 @@ for n in names:
     k1, k2, v, d = s(f"kp1024_{n}.json"), s(f"kp2048_{n}.json"), s(f"val_{n}.json"), s(f"depth_{n}.json")
     hi = [s(f"hires{i}_{n}.json")["auc"] for i in (200, 201, 202, 203)]
     hi = " / ".join(f"{sum(a[t] for a in hi) / len(hi):.1f}" for t in ("5", "10", "20"))
-    da = d["auc"]
+    da = d["auc"]  # depth pairs: pose AUC over the 294 pairs
     print(f"| {n} | {k1['precision']:.1f} / {k1['recall']:.1f} / {k1['f1']:.1f}, {k1['auc@10px']:.1f} "
           f"| {k2['f1']:.1f}, {k2['auc@10px']:.1f} | {v['f1']:.1f} / {v['auc@10px']:.1f} "
           f"| {da['5']:.1f} / {da['10']:.1f} / {da['20']:.1f}, {d['gt_f1']:.1f} | {hi} |")
