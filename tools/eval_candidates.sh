@@ -47,8 +47,7 @@ for n in names:
     k1, k2, v, d = s(f"kp1024_{n}.json"), s(f"kp2048_{n}.json"), s(f"val_{n}.json"), s(f"depth_{n}.json")
     hi = [s(f"hires{i}_{n}.json")["auc"] for i in (200, 201, 202, 203)]
     hi = " / ".join(f"{sum(a[t] for a in hi) / len(hi):.1f}" for t in ("5", "10", "20"))
-    da = d["auc"]  # depth pairs: pose AUC over the 294 pairs
     print(f"| {n} | {k1['precision']:.1f} / {k1['recall']:.1f} / {k1['f1']:.1f}, {k1['auc@10px']:.1f} "
           f"| {k2['f1']:.1f}, {k2['auc@10px']:.1f} | {v['f1']:.1f} / {v['auc@10px']:.1f} "
-          f"| {da['5']:.1f} / {da['10']:.1f} / {da['20']:.1f}, {d['gt_f1']:.1f} | {hi} |")
+          f"| {d['auc']['5']:.1f} / {d['auc']['10']:.1f} / {d['auc']['20']:.1f}, {d['gt_f1']:.1f} | {hi} |")
 PY

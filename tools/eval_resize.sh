@@ -11,29 +11,23 @@ for s in 200 201 202 203; do
   [ -f "$D/scene$s/pairs_gt.txt" ] || samcli prepare synthetic-scene --out "$D" --views 9 --seed "$s" --size 1600 1200 \
       --name "scene$s" --textures data/val_photos >/dev/null
 done
-for size in 0 1024 640; do
+# long side:keypoints:report suffix (the suffixes are those of the reports behind README's table)
+RUNS="0:1024:0 1024:1024:1024 640:1024:640 1024:2048:1024_k2048"
+for run in $RUNS; do
+  IFS=: read -r size k tag <<< "$run"
   for m in sam lightglue; do
     for s in 200 201 202 203; do
       samcli eval pose --pairs "$D/scene$s/pairs_gt.txt" --image-dir "$D/scene$s/dense0/imgs" --matcher "$m" \
-          --features aliked --max-keypoints 1024 --resize "$size" --out "$R/scene${s}_${m}_$size.json" --overwrite | tail -1
+          --features aliked --max-keypoints "$k" --resize "$size" --out "$R/scene${s}_${m}_$tag.json" --overwrite | tail -1
     done
-  done
-done
-for m in sam lightglue; do
-  for s in 200 201 202 203; do
-    samcli eval pose --pairs "$D/scene$s/pairs_gt.txt" --image-dir "$D/scene$s/dense0/imgs" --matcher "$m" \
-        --features aliked --max-keypoints 2048 --resize 1024 --out "$R/scene${s}_${m}_1024_k2048.json" --overwrite | tail -1
   done
 done
 python - "$R" <<'PY'
 import json, sys
 from pathlib import Path
 root = Path(sys.argv[1])
-for size in (0, 1024, 640):
+for tag, label in (("0", "original"), ("1024", "1024"), ("640", "640"), ("1024_k2048", "1024, 2048 keypoints,")):
     for m in ("sam", "lightglue"):
-        aucs = [json.loads((root / f"scene{s}_{m}_{size}.json").read_text())["summary"]["auc"] for s in (200, 201, 202, 203)]
-        print(f"long side {size or 'original'} {m}: pose AUC@5/10/20 " + " / ".join(f"{sum(a[t] for a in aucs) / len(aucs):.1f}" for t in ("5", "10", "20")))
-for m in ("sam", "lightglue"):
-    aucs = [json.loads((root / f"scene{s}_{m}_1024_k2048.json").read_text())["summary"]["auc"] for s in (200, 201, 202, 203)]
-    print(f"long side 1024, 2048 keypoints, {m}: pose AUC@5/10/20 " + " / ".join(f"{sum(a[t] for a in aucs) / len(aucs):.1f}" for t in ("5", "10", "20")))
+        aucs = [json.loads((root / f"scene{s}_{m}_{tag}.json").read_text())["summary"]["auc"] for s in (200, 201, 202, 203)]
+        print(f"long side {label} {m}: pose AUC@5/10/20 " + " / ".join(f"{sum(a[t] for a in aucs) / len(aucs):.1f}" for t in ("5", "10", "20")))
 PY
