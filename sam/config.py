@@ -8,6 +8,7 @@ from pathlib import Path
 
 import yaml
 
+from .data.augment import default_conf as augment_default_conf
 from .data.views import default_conf as recombine_default_conf
 from .model.matcher import default_conf as model_default_conf
 
@@ -22,6 +23,7 @@ DEFAULT_CONFIG = {
         "batch_by_part": False,  # with several training files, every batch from one file: no padding of
                                  # 512-keypoint pairs to another file's 1024 (sam.train.loop.BatchOrder)
         "recombine": dict(recombine_default_conf),  # train on every two views of a photo (sam.data.views)
+        "augment": dict(augment_default_conf),  # swap / keypoint subsets / flip of training pairs (sam.data.augment)
         "format": "pairs",       # pairs (h5 of `prepare homography`) | megadepth (index of `prepare megadepth`)
         "megadepth": {           # options of data.format megadepth (sam.data.build_dataset)
             "root": None,        # dataset root (default: the one stored in the index)

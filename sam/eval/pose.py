@@ -79,6 +79,18 @@ def read_pose_pairs(path) -> list[PosePair]:
     return parse_pose_pairs(text, str(path))
 
 
+def format_pose_pairs(pairs: list[PosePair]) -> str:
+    """The 38-column text that parse_pose_pairs reads."""
+    def nums(a):
+        return " ".join(repr(float(v)) for v in np.asarray(a).ravel())
+    return "".join(f"{p.name0} {p.name1} {p.rot0} {p.rot1} {nums(p.K0)} {nums(p.K1)} {nums(p.T_0to1)}\n" for p in pairs)
+
+
+def swap_pose_pair(p: PosePair) -> PosePair:
+    """The same pair in the other order: images, rotations and intrinsics exchanged, T_0to1 inverted."""
+    return PosePair(p.name1, p.name0, p.rot1, p.rot0, p.K1, p.K0, np.linalg.inv(p.T_0to1))
+
+
 # ---------------------------------------------------------------- geometry
 def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
     return np.diag([sx, sy, 1.0]) @ np.asarray(K, np.float64)

@@ -17,6 +17,8 @@ import torch
 from ..cancel import check_cancelled
 from ..config import dump_config
 from ..data import build_dataset
+from ..data.augment import augment_pairs, check_conf as check_augment_conf
+from ..data.augment import default_conf as augment_default_conf
 from ..data.pairs import collate, ignore_padding, to_model_input
 from ..eval.metrics import gt_match_counts, pair_match_counts, summarize
 from ..features.base import require_descriptor_dim
@@ -208,6 +210,9 @@ class Trainer:
         self.train_set = build_dataset(cfg["data"]["train"], cfg, cfg["data"]["max_train_pairs"],
                                        recombine=cfg["data"]["recombine"]["enabled"])
         self.val_set = build_dataset(cfg["data"]["val"], cfg) if cfg["data"]["val"] else None
+        # runs saved before data.augment existed resume without it
+        self.augment = {**augment_default_conf, **(cfg["data"].get("augment") or {})}
+        check_augment_conf(self.augment)
         if tc["teacher_weight"] and "teacher" not in self.train_set.attrs:
             raise ValueError(f"train.teacher_weight needs teacher labels: {cfg['data']['train']} has none "
                              "(add them with samcli prepare teacher)")
@@ -275,7 +280,11 @@ class Trainer:
         indices = self.order(step)
         if tc["log_samples"]:
             self.samples_seen.extend(indices)
-        batch = to_device(collate([self.train_set[i] for i in indices]), self.device)
+        items = [self.train_set[i] for i in indices]
+        if self.augment["enabled"]:  # a pure function of (seed, step, rank): resumed runs draw the same
+            gen = torch.Generator().manual_seed((int(tc["seed"]) * 1_000_003 + step) * 1024 + self.rank)
+            items = augment_pairs(items, self.augment, gen)
+        batch = to_device(collate(items), self.device)
         mask_padding = self.cfg["data"].get("mask_padding", False)
         if mask_padding:
             batch = hide_padding(batch)

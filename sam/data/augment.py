@@ -1,0 +1,172 @@
+"""Pair augmentation at training time: new inputs from stored pairs, at no extraction cost.
+
+A fixed pair file is seen many times, and the matcher memorises it: the shipped SAM-ALIKED scores F1 87 on pairs it
+trained on and 66 on fresh draws of the same photos (LightGlue: 85 and 77; README "Pair augmentation"). Each
+transform keeps the ground truth exact:
+- swap: image 0 and image 1 exchange roles (the model's two MLPs and its cross-attention are not symmetric);
+- keypoint subsets: each image keeps a random subset of its keypoints, so the competitors of every match change;
+  a match whose partner is dropped becomes unmatched (-1), teacher entries pointing at dropped keypoints are
+  removed (the rest renormalise in the loss, sam.model.losses);
+- flip: both images mirrored left-right (keypoints, homography, intrinsics), so layouts are not memorised.
+
+`augment_pairs(items, conf, generator)` works on a batch's items before collation, so one keypoint count per side
+holds for the whole batch; the trainer seeds the generator from (seed, step, rank), so a resumed run draws the same.
+"""
+from __future__ import annotations
+
+import torch
+
+default_conf = {
+    "enabled": False,
+    "swap": 0.5,                 # probability of exchanging the two images of a pair
+    "keep_keypoints": [1.0, 1.0],  # fraction of each image's keypoints kept, drawn uniformly per batch and side
+    "flip": 0.0,                 # probability of mirroring both images left-right
+}
+
+_SIDE_KEYS = ("keypoints", "scores", "descriptors", "gt_matches", "teacher_idx", "teacher_logp", "K", "image_size")
+
+
+def check_conf(conf: dict) -> None:
+    lo, hi = conf["keep_keypoints"]
+    if not 0.0 < lo <= hi <= 1.0:
+        raise ValueError(f"data.augment.keep_keypoints must be [lo, hi] with 0 < lo <= hi <= 1, not {conf['keep_keypoints']}")
+    for key in ("swap", "flip"):
+        if not 0.0 <= conf[key] <= 1.0:
+            raise ValueError(f"data.augment.{key} is a probability, not {conf[key]}")
+
+
+def image_size(item: dict, i: int) -> torch.Tensor:
+    """(W, H) of image i of a pair item (depth pairs store both; homography pairs share `image_size`)."""
+    return item.get(f"image_size{i}", item["image_size"])
+
+
+def swap_images(item: dict) -> dict:
+    """The same pair with image 0 and image 1 exchanged (geometry inverted)."""
+    out = {}
+    for key, value in item.items():
+        base, side = key[:-1], key[-1:]
+        if base in _SIDE_KEYS and side in ("0", "1"):
+            out[f"{base}{1 - int(side)}"] = value
+        else:
+            out[key] = value
+    if "H_0to1" in item:
+        out["H_0to1"] = torch.linalg.inv(item["H_0to1"])
+    if "T_0to1" in item:
+        out["T_0to1"] = torch.linalg.inv(item["T_0to1"])
+    out["image_size"] = image_size(item, 1)
+    return out
+
+
+def flip_images(item: dict) -> dict:
+    """Both images mirrored left-right: x -> W - x. The ground truth is by index, so it stays exact; H_0to1 and
+    K0 / K1 take the same mirror, so the stored geometry stays that of the mirrored keypoints."""
+    out = dict(item)
+    A = []
+    for i in (0, 1):
+        W = float(image_size(item, i)[0])
+        kp = item[f"keypoints{i}"].clone()
+        kp[:, 0] = W - kp[:, 0]
+        out[f"keypoints{i}"] = kp
+        A.append(torch.tensor([[-1.0, 0.0, W], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64))
+        if f"K{i}" in item:  # x' = A K X: the mirrored camera
+            out[f"K{i}"] = (A[i].to(item[f"K{i}"].dtype) @ item[f"K{i}"])
+    if "H_0to1" in item:
+        H = item["H_0to1"]
+        out["H_0to1"] = (A[1] @ H.double() @ torch.linalg.inv(A[0])).to(H.dtype)
+    return out
+
+
+def _reindex(values: torch.Tensor, new_index: torch.Tensor) -> torch.Tensor:
+    """Indices into the other image (>= 0) mapped to its kept keypoints' new indices; dropped partners -> -1,
+    negative codes (-1 unmatched, -2 ignored) unchanged."""
+    mapped = new_index[values.clamp(min=0)]
+    return torch.where(values >= 0, mapped, values)
+
+
+def subset_keypoints(item: dict, keep0: torch.Tensor, keep1: torch.Tensor) -> dict:
+    """The pair restricted to keypoints keep0 [M'] of image 0 and keep1 [N'] of image 1 (sorted indices)."""
+    out = dict(item)
+    keeps = (keep0, keep1)
+    new_index = []
+    for i in (0, 1):
+        n = item[f"keypoints{i}"].shape[0]
+        idx = torch.full((n,), -1, dtype=torch.long)
+        idx[keeps[i]] = torch.arange(len(keeps[i]))
+        new_index.append(idx)
+    for i in (0, 1):
+        other = new_index[1 - i]
+        for base in ("keypoints", "scores", "descriptors", "teacher_logp"):
+            if f"{base}{i}" in item:
+                out[f"{base}{i}"] = item[f"{base}{i}"][keeps[i]]
+        gt = item[f"gt_matches{i}"][keeps[i]]
+        # a partner that is dropped leaves its keypoint unmatched; an ignored one (-2) stays ignored
+        out[f"gt_matches{i}"] = _reindex(gt, other)
+        if f"teacher_idx{i}" in item:
+            out[f"teacher_idx{i}"] = _reindex(item[f"teacher_idx{i}"][keeps[i]], other)
+    return out
+
+
+def _random_subset(n: int, k: int, generator: torch.Generator) -> torch.Tensor:
+    return torch.randperm(n, generator=generator)[:k].sort().values
+
+
+def augment_pairs(items: list[dict], conf: dict, generator: torch.Generator) -> list[dict]:
+    """A batch's pair items, each transformed as `conf` says (see the module docstring). Items of one batch must
+    have equal keypoint counts per side (collate stacks them); the kept counts are drawn once per batch."""
+    if not conf.get("enabled"):
+        return items
+    out = []
+    for item in items:
+        if torch.rand((), generator=generator) < conf["swap"]:
+            item = swap_images(item)
+        if torch.rand((), generator=generator) < conf["flip"]:
+            item = flip_images(item)
+        out.append(item)
+    lo, hi = conf["keep_keypoints"]
+    if hi < 1.0 or lo < 1.0:
+        M, N = out[0]["keypoints0"].shape[0], out[0]["keypoints1"].shape[0]
+        fractions = lo + (hi - lo) * torch.rand(2, generator=generator)
+        m, n = max(1, round(M * float(fractions[0]))), max(1, round(N * float(fractions[1])))
+        out = [subset_keypoints(it, _random_subset(it["keypoints0"].shape[0], m, generator),
+                                _random_subset(it["keypoints1"].shape[0], n, generator)) for it in out]
+    return out
+
+
+def _side_name(name: str) -> str | None:
+    """'keypoints0' -> 'keypoints1' for per-image datasets and attributes of a pair group, else None."""
+    if name[-1:] in ("0", "1") and name[:-1] in (*_SIDE_KEYS, "H_src", "image"):
+        return name[:-1] + str(1 - int(name[-1]))
+    return None
+
+
+def swap_pair_file(src, dst) -> int:
+    """Write a copy of pair file `src` with image 0 and image 1 exchanged in every pair (H_0to1 / T_0to1
+    inverted, per-image datasets and attributes exchanged): the same pairs in the other order, for checking that a
+    matcher does not depend on which image comes first. Returns the number of pairs."""
+    import shutil
+    from pathlib import Path
+
+    import h5py
+    import numpy as np
+
+    from .pairs import open_pairs
+
+    open_pairs(src).close()  # a clear error for a missing or foreign file
+    if Path(dst).exists():
+        raise ValueError(f"{dst} exists: give a new file name (nothing is overwritten)")
+    shutil.copyfile(src, dst)
+    with h5py.File(dst, "r+") as f:
+        for key in f["pairs"]:
+            g = f["pairs"][key]
+            for name in [n for n in g if _side_name(n) and n.endswith("0")]:
+                other = _side_name(name)
+                g.move(name, "_swap")
+                g.move(other, name)
+                g.move("_swap", other)
+            for name in ("H_0to1", "T_0to1"):
+                if name in g:
+                    g[name][...] = np.linalg.inv(np.asarray(g[name]))
+            attrs = {n: g.attrs[n] for n in g.attrs if _side_name(n)}
+            for n, v in attrs.items():
+                g.attrs[_side_name(n)] = v
+        return len(f["pairs"])
