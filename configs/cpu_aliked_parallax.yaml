@@ -17,7 +17,7 @@ data:
   val_pairs: 200
   mask_padding: true
 train:
-  init_weights: weights/sam_aliked.safetensors
+  init_weights: weights/previous/sam_aliked_r3.safetensors  # the release these fine-tunes started from
   epochs: 10
   schedule_steps: 4000
   batch_size: 8

@@ -242,3 +242,24 @@ def test_tiny_model_learns_synthetic_matching(pair_factory):
         pos = gt0 >= 0
         recovered.append((out["matches0"][pos] == gt0[pos]).float().mean().item())
     assert sum(recovered) / 3 > 0.9, recovered
+
+
+def test_bidirectional_gives_the_same_matches_in_either_order(pair_factory):
+    """With `bidirectional`, exchanging the images transposes the assignment; the one-way model (separate MLPs for
+    image 0 and image 1, random weights) does not."""
+    data, _, _ = pair_factory(B=2, M=30, N=24, seed=4)
+    swapped = {"image0": data["image1"], "image1": data["image0"]}
+    with torch.no_grad():
+        for bidirectional in (True, False):
+            model = small_model(seed=1, alpha_init=30.0, nn_init=True, bidirectional=bidirectional, sinkhorn_iterations=200)
+            for mlp in (model.layers[0].mlp0, model.layers[0].mlp1):  # nn_init zeroes the residual branches: undo
+                torch.nn.init.normal_(mlp[-1].weight, std=0.02)
+            model.layers[0].mlp1[-1].weight.data *= 2.0  # the two MLPs differ
+            a, b = model(data), model(swapped)
+            same = torch.allclose(a["log_assignment"], b["log_assignment"].transpose(1, 2), atol=1e-3)
+            if bidirectional:
+                assert same
+                assert torch.equal(a["matches0"], b["matches1"]) and torch.equal(a["matches1"], b["matches0"])
+                assert int((a["matches0"] >= 0).sum()) > 10
+            else:
+                assert not same

@@ -31,14 +31,14 @@ def test_weights_record_their_features():
 
 
 def test_graf_standing_against_aliked_mutual_nn_and_lightglue(graf_rows):
-    """The measured standing of the shipped CPU run (README, Results), guarded as such: on graf it is more
-    precise than ALIKED mutual NN (60.9 against 56.7 %) with fewer correct matches (227 against 279), below
-    pretrained LightGlue (323 correct, 69.6 %), with a usable homography. The issue's goal (more correct
-    matches than LightGlue at no lower precision) is not reached."""
+    """The measured standing of the shipped release (README, Results), guarded as such: on graf it has more correct
+    matches than ALIKED mutual NN (306 against 279) at a higher precision (65.8 against 56.7 %), and stays below
+    pretrained LightGlue (323 correct, 69.6 %), with a usable homography (corner error 5.3 px against LightGlue's
+    1.9). The issue's goal (more correct matches than LightGlue at no lower precision) is not reached."""
     sam, nn, lg = graf_rows["sam"], graf_rows["nn-mutual"], graf_rows["lightglue"]
-    assert sam["precision"] > nn["precision"] + 2, graf_rows
-    assert sam["correct"] > 0.75 * nn["correct"] and sam["correct"] > 0.65 * lg["correct"], graf_rows
-    assert sam["corner_error"] < 5.0, graf_rows
+    assert sam["precision"] > nn["precision"] + 5, graf_rows
+    assert sam["correct"] > nn["correct"] and sam["correct"] > 0.9 * lg["correct"], graf_rows
+    assert sam["corner_error"] < 8.0, graf_rows
 
 
 def test_the_default_matcher_is_sam_on_aliked():
@@ -49,3 +49,21 @@ def test_the_default_matcher_is_sam_on_aliked():
     matcher = Matcher(max_keypoints=256)
     assert DEFAULT_WEIGHTS == WEIGHTS and matcher.weights == WEIGHTS
     assert matcher.extractor.name == "aliked" and matcher.weights_meta["features"] == "aliked"
+
+
+def test_graf_matches_do_not_depend_on_the_image_order(graf_rows, tmp_path):
+    """Users give pairs in any order. graf3 -> graf1 (inverse ground truth) must give about as many correct matches
+    at about the same precision as graf1 -> graf3; an earlier release trained without `data.augment.swap` gave 227
+    against 298 correct (README "Pair augmentation")."""
+    import numpy as np
+
+    from sam.eval.hpatches import read_homography
+
+    H31 = tmp_path / "H3to1.txt"
+    np.savetxt(H31, np.linalg.inv(read_homography(ASSETS / "H1to3p.xml")))
+    forward = graf_rows["sam"]
+    backward = evaluate_image_pair(ASSETS / "graf3.png", ASSETS / "graf1.png", H31, build_matcher("sam", WEIGHTS),
+                                   build_extractor("aliked", 1024))
+    ratio = backward["correct"] / max(forward["correct"], 1)
+    assert 0.85 < ratio < 1.0 / 0.85, (forward, backward)
+    assert abs(backward["precision"] - forward["precision"]) < 5.0, (forward, backward)

@@ -45,6 +45,7 @@ def main():
     ap.add_argument("--threshold-from", required=True, help="how θ was chosen (never on test pairs)")
     ap.add_argument("--recipe", required=True)
     ap.add_argument("--data", required=True)
+    ap.add_argument("--bidirectional", action="store_true", help="score both image orders at inference (model.bidirectional)")
     a = ap.parse_args()
     model, meta = load_any(a.weights, a.match_threshold)
     if a.average_with:
@@ -52,6 +53,8 @@ def main():
         # integer buffers (BatchNorm's num_batches_tracked) are kept from the first file
         model.load_state_dict({k: sum(s[k] for s in states) / len(states) if v.is_floating_point() else v
                                for k, v in states[0].items()})
+    if a.bidirectional:
+        model.conf["bidirectional"] = True
     extra = {k: v for k, v in meta.items() if k not in ("format", "config")}
     extra.update(recipe=a.recipe, data=a.data, match_threshold_from=a.threshold_from)
     if a.average_with:

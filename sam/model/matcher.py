@@ -28,6 +28,8 @@ default_conf = {
     "sinkhorn_iterations": 100,  # at inference
     "train_sinkhorn_iterations": None,  # None: same as inference
     "sinkhorn_tol": 0.0,         # > 0: stop early at inference once marginals converge
+    "bidirectional": False,      # score both orders, S = (S(0,1) + S(1,0)^T) / 2: the same matches whichever image
+                                 # comes first, at twice the network's cost (not in the paper; README "Pair augmentation")
     # inference only (eval mode without autograd); training takes train_sinkhorn_mode and fp32 unless autocast
     "fast_inference": True,      # flash / shared-exp attention, folded projections (same results)
     "sinkhorn_mode": "exp",      # exp: exp-domain iterations (same iterates) | log: the log-space reference
@@ -164,11 +166,12 @@ class SAM(nn.Module):
         fast = inference and self.conf["fast_inference"]
         dev = data["image0"]["keypoints"].device.type
         dtype = autocast_dtype(self.conf["inference_dtype"], dev) if fast else torch.float32
-        if dtype != torch.float32:
-            with torch.autocast(dev, dtype=dtype):
-                scores, parts = self._network(data, fast)
-        else:
+        with torch.autocast(dev, dtype=dtype, enabled=dtype != torch.float32):
             scores, parts = self._network(data, fast)
+            if self.conf["bidirectional"]:
+                # each order's scores carry its own group term; the returned group outputs are the given order's
+                reverse, _ = self._network({"image0": data["image1"], "image1": data["image0"]}, fast)
+                scores = 0.5 * (scores + reverse.transpose(1, 2))
         mask0, mask1 = data["image0"].get("mask"), data["image1"].get("mask")
         iters = self.conf["sinkhorn_iterations"]
         if self.training and self.conf["train_sinkhorn_iterations"]:
