@@ -150,3 +150,30 @@ def test_training_with_augmentation_resumes_exactly(tiny_pairs, tmp_path):
     for s in a:
         assert a[s] == pytest.approx(b[s], rel=1e-6, abs=1e-7), s
     assert _losses(plain)[1] != pytest.approx(a[1], rel=1e-6)  # the augmentation changed the batches
+
+
+def test_swapped_pair_file_holds_the_swapped_pairs_and_the_tool_refuses_bad_input(tiny_pairs, tmp_path):
+    src, out = tiny_pairs[1], tmp_path / "val_swapped.h5"
+    tool = [sys.executable, str(ROOT / "tools" / "swap_pairs.py")]
+    r = subprocess.run([*tool, str(src), str(out)], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    a, b = PairDataset(src), PairDataset(out)
+    assert len(a) == len(b)
+    for i in range(len(a)):
+        expected, got = swap_images(a[i]), b[i]
+        assert set(expected) == set(got)
+        for k in expected:
+            assert torch.allclose(expected[k].double(), got[k].double(), atol=1e-9), k
+    for args in ([str(src), str(out)], [str(tmp_path / "missing.h5"), str(tmp_path / "x.h5")]):  # exists / missing
+        r = subprocess.run([*tool, *args], capture_output=True, text=True, cwd=ROOT)
+        assert r.returncode != 0 and r.stderr.count("\n") == 1 and r.stderr.startswith("error:"), r.stderr
+    pairs_txt = tmp_path / "pairs.txt"
+    pairs_txt.write_text("a.png b.png 0 1 " + " ".join(["1", "0", "2", "0", "1", "3", "0", "0", "1"] * 2)
+                         + " 0 -1 0 0.5 1 0 0 0 0 0 1 0.2 0 0 0 1\n")
+    r = subprocess.run([*tool, str(pairs_txt), str(tmp_path / "sw.txt")], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    from sam.eval.pose import read_pose_pairs
+
+    (p,), (q,) = read_pose_pairs(pairs_txt), read_pose_pairs(tmp_path / "sw.txt")
+    assert (q.name0, q.name1, q.rot0, q.rot1) == ("b.png", "a.png", 1, 0)
+    assert np.allclose(q.T_0to1 @ p.T_0to1, np.eye(4))

@@ -1,9 +1,11 @@
 """Pair augmentation at training time: new inputs from stored pairs, at no extraction cost.
 
-A fixed pair file is seen many times, and the matcher memorises it: the shipped SAM-ALIKED scores F1 87 on pairs it
-trained on and 66 on fresh draws of the same photos (LightGlue: 85 and 77; README "Pair augmentation"). Each
-transform keeps the ground truth exact:
-- swap: image 0 and image 1 exchange roles (the model's two MLPs and its cross-attention are not symmetric);
+A fixed pair file is seen many times, and the matcher memorises it and its pair order: the release trained without
+these (weights/previous/sam_aliked_r3) scores F1 87 on pairs it trained on, 66 on fresh draws of the same photos and
+47 on validation pairs with the images exchanged (LightGlue: 85, 77, 72; README "Pair augmentation"). Each transform
+keeps the ground truth exact:
+- swap: image 0 and image 1 exchange roles (the model's MLPs for image 0 and image 1 differ, and `prepare` always
+  makes view 0 the axis-aligned crop);
 - keypoint subsets: each image keeps a random subset of its keypoints, so the competitors of every match change;
   a match whose partner is dropped becomes unmatched (-1), teacher entries pointing at dropped keypoints are
   removed (the rest renormalise in the loss, sam.model.losses);
@@ -14,7 +16,14 @@ holds for the whole batch; the trainer seeds the generator from (seed, step, ran
 """
 from __future__ import annotations
 
+import shutil
+from pathlib import Path
+
+import h5py
+import numpy as np
 import torch
+
+from .pairs import open_pairs
 
 default_conf = {
     "enabled": False,
@@ -143,14 +152,6 @@ def swap_pair_file(src, dst) -> int:
     """Write a copy of pair file `src` with image 0 and image 1 exchanged in every pair (H_0to1 / T_0to1
     inverted, per-image datasets and attributes exchanged): the same pairs in the other order, for checking that a
     matcher does not depend on which image comes first. Returns the number of pairs."""
-    import shutil
-    from pathlib import Path
-
-    import h5py
-    import numpy as np
-
-    from .pairs import open_pairs
-
     open_pairs(src).close()  # a clear error for a missing or foreign file
     if Path(dst).exists():
         raise ValueError(f"{dst} exists: give a new file name (nothing is overwritten)")
