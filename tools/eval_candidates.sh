@@ -14,26 +14,27 @@ set -euo pipefail
 R=${R:-runs/cand6}
 mkdir -p "$R"
 H=data/hires_val
-swapped() {  # the swapped copy of a pair file (written once)
-  local out="${1%.*}_swapped.${1##*.}"
-  [ -f "$out" ] || python tools/swap_pairs.py "$1" "$out" >/dev/null
+in_order() {  # the pair file as stored (order "") or its swapped copy (order _sw, written once)
+  local out="${2%.*}_swapped.${2##*.}"
+  [ -z "$1" ] && { echo "$2"; return; }
+  [ -f "$out" ] || python tools/swap_pairs.py "$2" "$out" >/dev/null
   echo "$out"
 }
 score() {  # name, matcher, weights ("" for lightglue)
   local n=$1 m=$2 w=$3 extra=() o data
   [ -n "$w" ] && extra=(--weights "$w")
   for o in "" _sw; do
-    data=data/kpval/val_k1024.h5; [ -n "$o" ] && data=$(swapped $data)
+    data=$(in_order "$o" data/kpval/val_k1024.h5)
     [ -f "$R/kp1024${o}_$n.json" ] || samcli eval homography --data "$data" --matcher "$m" --out "$R/kp1024${o}_$n.json" \
         "${extra[@]}" >/dev/null
-    data=data/aliked/val.h5; [ -n "$o" ] && data=$(swapped $data)
+    data=$(in_order "$o" data/aliked/val.h5)
     [ -f "$R/val${o}_$n.json" ] || samcli eval homography --data "$data" --matcher "$m" --out "$R/val${o}_$n.json" \
         "${extra[@]}" >/dev/null
-    data=data/parallax_val/val.h5; [ -n "$o" ] && data=$(swapped $data)
+    data=$(in_order "$o" data/parallax_val/val.h5)
     [ -f "$R/depth${o}_$n.json" ] || samcli eval depth-pairs --data "$data" --matcher "$m" --out "$R/depth${o}_$n.json" \
         "${extra[@]}" >/dev/null
     for s in 200 201 202 203; do
-      data=$H/scene$s/pairs_gt.txt; [ -n "$o" ] && data=$(swapped $data)
+      data=$(in_order "$o" $H/scene$s/pairs_gt.txt)
       [ -f "$R/hires$s${o}_$n.json" ] || samcli eval pose --pairs "$data" --image-dir "$H/scene$s/dense0/imgs" \
           --matcher "$m" --features aliked --max-keypoints 1024 --resize 1024 --out "$R/hires$s${o}_$n.json" --overwrite \
           "${extra[@]}" >/dev/null

@@ -35,6 +35,13 @@ default_conf = {
 _SIDE_KEYS = ("keypoints", "scores", "descriptors", "gt_matches", "teacher_idx", "teacher_logp", "K", "image_size")
 
 
+def _side_name(name: str) -> str | None:
+    """'keypoints0' -> 'keypoints1' for per-image datasets and attributes of a pair group, else None."""
+    if name[-1:] in ("0", "1") and name[:-1] in (*_SIDE_KEYS, "H_src", "image"):
+        return name[:-1] + str(1 - int(name[-1]))
+    return None
+
+
 def check_conf(conf: dict) -> None:
     lo, hi = conf["keep_keypoints"]
     if not 0.0 < lo <= hi <= 1.0:
@@ -51,13 +58,7 @@ def image_size(item: dict, i: int) -> torch.Tensor:
 
 def swap_images(item: dict) -> dict:
     """The same pair with image 0 and image 1 exchanged (geometry inverted)."""
-    out = {}
-    for key, value in item.items():
-        base, side = key[:-1], key[-1:]
-        if base in _SIDE_KEYS and side in ("0", "1"):
-            out[f"{base}{1 - int(side)}"] = value
-        else:
-            out[key] = value
+    out = {_side_name(key) or key: value for key, value in item.items()}
     if "H_0to1" in item:
         out["H_0to1"] = torch.linalg.inv(item["H_0to1"])
     if "T_0to1" in item:
@@ -139,13 +140,6 @@ def augment_pairs(items: list[dict], conf: dict, generator: torch.Generator) -> 
         out = [subset_keypoints(it, _random_subset(it["keypoints0"].shape[0], m, generator),
                                 _random_subset(it["keypoints1"].shape[0], n, generator)) for it in out]
     return out
-
-
-def _side_name(name: str) -> str | None:
-    """'keypoints0' -> 'keypoints1' for per-image datasets and attributes of a pair group, else None."""
-    if name[-1:] in ("0", "1") and name[:-1] in (*_SIDE_KEYS, "H_src", "image"):
-        return name[:-1] + str(1 - int(name[-1]))
-    return None
 
 
 def swap_pair_file(src, dst) -> int:
