@@ -263,3 +263,55 @@ def test_bidirectional_gives_the_same_matches_in_either_order(pair_factory):
                 assert int((a["matches0"] >= 0).sum()) > 10
             else:
                 assert not same
+
+
+def test_shared_mlps_treat_both_images_alike_and_save(pair_factory, tmp_path):
+    """separate_mlps=False: one MLP for both images, so exchanging the images transposes the network's scores
+    (no bidirectional scoring needed) and gives the same matches; the model saves and loads (one set of MLP
+    weights, no second key for the same tensors)."""
+    from sam.io.weights import save_weights
+    from sam.model import load_sam
+
+    data, _, _ = pair_factory(B=2, M=30, N=24, seed=4)
+    swapped = {"image0": data["image1"], "image1": data["image0"]}
+    model = small_model(seed=1, alpha_init=30.0, nn_init=True, separate_mlps=False, sinkhorn_iterations=200)
+    for layer in model.layers:  # nn_init zeroes the residual branches: undo
+        torch.nn.init.normal_(layer.mlp0[-1].weight, std=0.02)
+    assert model.layers[0].mlps[1] is model.layers[0].mlp0
+    assert not any(".mlp1." in k for k in model.state_dict())
+    with torch.no_grad():
+        s, _ = model._network(data, fast=False)
+        s_swapped, _ = model._network(swapped, fast=False)
+        # float rounding differs between the orders (scores up to ~13 here): equal to 1e-3 of their range
+        assert torch.allclose(s, s_swapped.transpose(1, 2), atol=2e-2)
+        a, b = model(data), model(swapped)
+    assert torch.equal(a["matches0"], b["matches1"]) and torch.equal(a["matches1"], b["matches0"])
+    assert int((a["matches0"] >= 0).sum()) > 10
+    save_weights(model, tmp_path / "shared.safetensors")
+    loaded, _ = load_sam(tmp_path / "shared.safetensors", "cpu", inference_dtype="float32")
+    with torch.no_grad():
+        assert torch.equal(loaded(data)["matches0"], a["matches0"])
+
+
+def test_share_mlps_tool_keeps_every_other_tensor(pair_factory):
+    """tools/share_mlps.py: a separate-MLP model whose two MLPs are equal becomes a shared model with the
+    same outputs; --merge mean averages the two MLPs' tensors."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    from share_mlps import share_mlps
+
+    data, _, _ = pair_factory(B=1, M=20, N=16, seed=2)
+    model = small_model(seed=3, alpha_init=30.0, nn_init=True)
+    for layer in model.layers:
+        torch.nn.init.normal_(layer.mlp0[-1].weight, std=0.02)
+        layer.mlp1.load_state_dict(layer.mlp0.state_dict())
+    shared = share_mlps(model, "mean")
+    assert shared.conf["separate_mlps"] is False
+    with torch.no_grad():
+        assert torch.allclose(model(data)["log_assignment"], shared(data)["log_assignment"], atol=1e-5)
+        model.layers[0].mlp1[-1].weight.add_(1.0)
+        merged = share_mlps(model, "mean").layers[0].mlp0[-1].weight
+        assert torch.allclose(merged, model.layers[0].mlp0[-1].weight + 0.5)
+    with pytest.raises(ValueError, match="merge"):
+        share_mlps(model, "max")

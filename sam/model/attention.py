@@ -127,7 +127,9 @@ def self_attention(q, k, v, mask=None):
 
 
 class MultiLevelAttentionLayer(nn.Module):
-    """One layer: x <- x + MLP([x | SA | CA]) for both images (MLP_s and MLP_t, separate by default)."""
+    """One layer: x <- x + MLP([x | SA | CA]) for both images (MLP_s and MLP_t, separate by default).
+    With separate_mlps=False both images go through `mlp0` (no `mlp1` module: one set of weights to save), and
+    the layer, like the whole model, treats the two images alike: exchanging them exchanges the outputs."""
 
     def __init__(self, dim: int, num_heads: int, separate_mlps: bool = True):
         super().__init__()
@@ -136,7 +138,13 @@ class MultiLevelAttentionLayer(nn.Module):
         self.out_self = nn.Linear(dim, dim)
         self.out_cross = nn.Linear(dim, dim)
         self.mlp0 = mlp([3 * dim, 2 * dim, dim], norm="ln")
-        self.mlp1 = mlp([3 * dim, 2 * dim, dim], norm="ln") if separate_mlps else self.mlp0
+        if separate_mlps:
+            self.mlp1 = mlp([3 * dim, 2 * dim, dim], norm="ln")
+
+    @property
+    def mlps(self) -> tuple[nn.Module, nn.Module]:
+        """(MLP of image 0, MLP of image 1): the same module when shared."""
+        return self.mlp0, self._modules.get("mlp1", self.mlp0)
 
     def _qkv(self, x):
         return [split_heads(t, self.heads) for t in self.qkv(x).chunk(3, dim=-1)]
@@ -179,7 +187,8 @@ class MultiLevelAttentionLayer(nn.Module):
         sa1 = merge_heads(self_attention(q1, k1, v1, mask1))
         ca0, ca1 = fast_cross_attention(q0, k0, v0, q1, k1, v1, mask0, mask1)
         ca0, ca1 = merge_heads(ca0), merge_heads(ca1)
-        return self._mlp_fast(self.mlp0, x0, sa0, ca0), self._mlp_fast(self.mlp1, x1, sa1, ca1)
+        mlp0, mlp1 = self.mlps
+        return self._mlp_fast(mlp0, x0, sa0, ca0), self._mlp_fast(mlp1, x1, sa1, ca1)
 
     def forward(self, x0, x1, mask0=None, mask1=None, fast: bool = False):
         """x0 [B, M', C], x1 [B, N', C] (image + group tokens); masks [B, M'], [B, N'] -> updated x0, x1.
@@ -192,6 +201,7 @@ class MultiLevelAttentionLayer(nn.Module):
         sa1 = merge_heads(self_attention(q1, k1, v1, mask1))
         ca0, ca1 = shared_cross_attention(q0, k0, v0, q1, k1, v1, mask0, mask1)
         ca0, ca1 = merge_heads(ca0), merge_heads(ca1)
-        x0 = x0 + self.mlp0(torch.cat([x0, self.out_self(sa0), self.out_cross(ca0)], -1))
-        x1 = x1 + self.mlp1(torch.cat([x1, self.out_self(sa1), self.out_cross(ca1)], -1))
+        mlp0, mlp1 = self.mlps
+        x0 = x0 + mlp0(torch.cat([x0, self.out_self(sa0), self.out_cross(ca0)], -1))
+        x1 = x1 + mlp1(torch.cat([x1, self.out_self(sa1), self.out_cross(ca1)], -1))
         return x0, x1

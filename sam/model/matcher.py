@@ -125,7 +125,7 @@ class SAM(nn.Module):
         for lin in [self.final_proj] + ([self.input_proj] if isinstance(self.input_proj, nn.Linear) else []):
             nn.init.orthogonal_(lin.weight)
             nn.init.zeros_(lin.bias)
-        last_layers = [self.posenc.merge[-1]] + [m for layer in self.layers for m in (layer.mlp0[-1], layer.mlp1[-1])]
+        last_layers = [self.posenc.merge[-1]] + [mlp[-1] for layer in self.layers for mlp in layer.mlps]
         for lin in last_layers:
             nn.init.zeros_(lin.weight)
             nn.init.zeros_(lin.bias)
