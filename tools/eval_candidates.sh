@@ -14,12 +14,7 @@ set -euo pipefail
 R=${R:-runs/cand6}
 mkdir -p "$R"
 H=data/hires_val
-in_order() {  # the pair file as stored (order "") or its swapped copy (order _sw, written once)
-  local out="${2%.*}_swapped.${2##*.}"
-  [ -z "$1" ] && { echo "$2"; return; }
-  [ -f "$out" ] || python tools/swap_pairs.py "$2" "$out" >/dev/null
-  echo "$out"
-}
+source "$(dirname "$0")/pair_orders.sh"  # in_order
 score() {  # name, matcher, weights ("" for lightglue)
   local n=$1 m=$2 w=$3 extra=() o data
   [ -n "$w" ] && extra=(--weights "$w")
