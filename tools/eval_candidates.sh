@@ -14,7 +14,7 @@ set -euo pipefail
 R=${R:-runs/cand6}
 mkdir -p "$R"
 H=data/hires_val
-source "$(dirname "$0")/pair_orders.sh"  # in_order
+source "$(dirname "$0")/candidate_helpers.sh"  # in_order, score_candidates
 score() {  # name, matcher, weights ("" for lightglue)
   local n=$1 m=$2 w=$3 extra=() o data
   [ -n "$w" ] && extra=(--weights "$w")
@@ -38,10 +38,7 @@ score() {  # name, matcher, weights ("" for lightglue)
 }
 names=(lightglue)
 score lightglue lightglue ""
-for arg in "$@"; do
-  score "${arg%%=*}" sam "${arg#*=}"
-  names+=("${arg%%=*}")
-done
+score_candidates "$@"
 python - "$R" "${names[@]}" <<'PY'
 import json, sys
 from pathlib import Path

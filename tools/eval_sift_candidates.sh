@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Score SAM-RootSIFT release candidates on the validation sets (never on the test pairs), one table row each:
 #   bash tools/eval_sift_candidates.sh NAME=WEIGHTS.safetensors [NAME=WEIGHTS ...]      (R=runs/sift_cand by default)
-# Every set as stored and with the images exchanged ("swapped", tools/pair_orders.sh). Columns: F1 / AUC@10 px on the
+# Every set as stored and with the images exchanged ("swapped", tools/candidate_helpers.sh). Columns: F1 / AUC@10 px on the
 # 390 validation pairs and the 200 hard pairs of the 46 held-out photos (512 RootSIFT keypoints, data/rootsift), pose
 # AUC@10 and GT F1 on the 294 held-out depth pairs (512, data/parallax_val/val_rootsift.h5), correct / all matches on
 # graf1 -> graf3 and graf3 -> graf1 (1024 keypoints; a real pair, an evaluation image: report only, never choose on it),
@@ -10,7 +10,7 @@
 set -euo pipefail
 R=${R:-runs/sift_cand}
 mkdir -p "$R"
-source "$(dirname "$0")/pair_orders.sh"  # in_order
+source "$(dirname "$0")/candidate_helpers.sh"  # in_order, score_candidates
 [ -f "$R/H3to1.txt" ] || python -c "import numpy as np, sys; from sam.eval.hpatches import read_homography; \
 np.savetxt(sys.argv[1], np.linalg.inv(read_homography('assets/H1to3p.xml')))" "$R/H3to1.txt"
 score() {  # name, matcher, weights ("" for the baselines)
@@ -34,10 +34,7 @@ score() {  # name, matcher, weights ("" for the baselines)
 names=(nn-mutual nn-ratio)
 score nn-mutual nn-mutual ""
 score nn-ratio nn-ratio ""
-for arg in "$@"; do
-  score "${arg%%=*}" sam "${arg#*=}"
-  names+=("${arg%%=*}")
-done
+score_candidates "$@"
 python - "$R" "${names[@]}" <<'PY'
 import json, sys
 from pathlib import Path

@@ -1,8 +1,0 @@
-# Sourced by the candidate scripts: in_order ORDER FILE prints FILE as stored (ORDER "") or the path of its copy with
-# the two images of each pair exchanged (ORDER _sw; tools/swap_pairs.py writes FILE_swapped.EXT once).
-in_order() {
-  local out="${2%.*}_swapped.${2##*.}"
-  [ -z "$1" ] && { echo "$2"; return; }
-  [ -f "$out" ] || python tools/swap_pairs.py "$2" "$out" >/dev/null
-  echo "$out"
-}
