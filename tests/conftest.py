@@ -1,4 +1,5 @@
 import os
+from pathlib import Path
 
 import pytest
 import torch
@@ -72,6 +73,20 @@ def textured_photo(seed: int, size=(900, 700)) -> "np.ndarray":
         else:
             cv2.rectangle(img, c, (c[0] + int(rng.integers(5, 60)), c[1] + int(rng.integers(5, 60))), color, -1)
     return img
+
+
+@pytest.fixture(scope="session")
+def graf_h3to1(tmp_path_factory):
+    """The ground truth of graf3 -> graf1 (the inverse of opencv's H1to3p.xml), as a text file: for checking a
+    matcher in the other image order."""
+    import numpy as np
+
+    from sam.eval.hpatches import read_homography
+
+    assets = Path(__file__).resolve().parents[1] / "assets"
+    path = tmp_path_factory.mktemp("graf") / "H3to1.txt"
+    np.savetxt(path, np.linalg.inv(read_homography(assets / "H1to3p.xml")))
+    return path
 
 
 @pytest.fixture(scope="session")

@@ -51,18 +51,12 @@ def test_the_default_matcher_is_sam_on_aliked():
     assert matcher.extractor.name == "aliked" and matcher.weights_meta["features"] == "aliked"
 
 
-def test_graf_matches_do_not_depend_on_the_image_order(graf_rows, tmp_path):
+def test_graf_matches_do_not_depend_on_the_image_order(graf_rows, graf_h3to1):
     """Users give pairs in any order. graf3 -> graf1 (inverse ground truth) must give about as many correct matches
     at about the same precision as graf1 -> graf3; an earlier release trained without `data.augment.swap` gave 227
     against 298 correct (README "Pair augmentation")."""
-    import numpy as np
-
-    from sam.eval.hpatches import read_homography
-
-    H31 = tmp_path / "H3to1.txt"
-    np.savetxt(H31, np.linalg.inv(read_homography(ASSETS / "H1to3p.xml")))
     forward = graf_rows["sam"]
-    backward = evaluate_image_pair(ASSETS / "graf3.png", ASSETS / "graf1.png", H31, build_matcher("sam", WEIGHTS),
+    backward = evaluate_image_pair(ASSETS / "graf3.png", ASSETS / "graf1.png", graf_h3to1, build_matcher("sam", WEIGHTS),
                                    build_extractor("aliked", 1024))
     ratio = backward["correct"] / max(forward["correct"], 1)
     assert 0.85 < ratio < 1.0 / 0.85, (forward, backward)

@@ -23,19 +23,14 @@ def test_shipped_weights_load_with_their_config():
 
 
 @pytest.mark.parametrize("order", ["graf1->graf3", "graf3->graf1"])
-def test_graf_against_the_nn_baselines(order, tmp_path):
+def test_graf_against_the_nn_baselines(order, graf_h3to1):
     """The shipped CPU model on the same 1024 RootSIFT keypoints as the baselines, in either image order: more
     correct matches than NN+mutual+ratio(0.8) (measured 253 against 205 / 212), more precise than NN+mutual (65.2
     against 50.4 %), and a usable homography. (The issue's goal also asks precision >= 80 %, which it does not
     reach yet: see README, Results.) The release before it, trained on one order only, gave 214 and 251 correct."""
-    import numpy as np
-
-    from sam.eval.hpatches import read_homography
-
     images, H = (ASSETS / "graf1.png", ASSETS / "graf3.png"), ASSETS / "H1to3p.xml"
     if order == "graf3->graf1":
-        images, H = images[::-1], tmp_path / "H3to1.txt"
-        np.savetxt(H, np.linalg.inv(read_homography(ASSETS / "H1to3p.xml")))
+        images, H = images[::-1], graf_h3to1
     extractor = build_extractor("rootsift", 1024)
     rows = {name: evaluate_image_pair(*images, H, build_matcher(name, SIFT_WEIGHTS if name == "sam" else None), extractor)
             for name in ("sam", "nn-mutual", "nn-ratio")}
