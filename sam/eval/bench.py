@@ -32,6 +32,7 @@ from pathlib import Path
 
 import torch
 
+from ..precision import autocast_dtype
 from .timing import time_calls
 
 KEYPOINTS = (512, 1024, 2048, 4096)
@@ -128,6 +129,20 @@ def gemm_flops_per_second(n: int = 2048, repeats: int = 5, dtype=torch.float32) 
     a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
     med, _, cpu = time_calls(lambda: a @ b, repeats, 2)
     return 2 * n ** 3 / med, 2 * n ** 3 / max(cpu, 1e-9)
+
+
+def bf16_gemm_is_fast() -> bool:
+    """Whether a bf16 matmul runs on bf16 hardware here (AMX / AVX512-BF16 CPU, bf16-capable CUDA): only then is
+    its peak worth measuring, and only then does `inference_dtype: auto` use bf16."""
+    return autocast_dtype("auto", "cpu") == torch.bfloat16
+
+
+def _percent(fraction) -> str:
+    return f"{100 * fraction:.0f}%" if fraction is not None else "-"
+
+
+def _bf16_peak_text(gflops) -> str:
+    return f"{gflops:.0f} GFLOP/s" if gflops else "not measured (no fast bf16 on this CPU: auto runs fp32)"
 
 
 def count_flops(model, data: dict) -> int:
@@ -329,9 +344,13 @@ def run_bench(keypoints=KEYPOINTS, matchers=("sam", "superglue"), repeats: int =
     if threads:
         torch.set_num_threads(int(threads))
     say = progress or (lambda text: None)
-    say("fp32 and bf16 GEMM throughput")
+    gemm_bf16 = None
+    if bf16_gemm_is_fast():
+        say("fp32 and bf16 GEMM throughput")
+        gemm_bf16 = gemm_flops_per_second(dtype=torch.bfloat16)[0]
+    else:  # emulated bf16 (no AMX / AVX512-BF16) runs at ~1 GFLOP/s: minutes for one 2048^3 product, and no network uses it
+        say("fp32 GEMM throughput (this CPU has no fast bf16: its bf16 peak is not measured)")
     gemm, gemm_cpu = gemm_flops_per_second()
-    gemm_bf16 = gemm_flops_per_second(dtype=torch.bfloat16)[0]
     rows = []
     for m in matchers:
         for n in keypoints:
@@ -342,10 +361,11 @@ def run_bench(keypoints=KEYPOINTS, matchers=("sam", "superglue"), repeats: int =
             if flops:
                 row["gemm_fraction"] = row["gflops_per_s"] * 1e9 / gemm
                 row["gemm_fraction_cpu"] = row["gflop"] / (row["cpu_ms"] / 1000) * 1e9 / gemm_cpu
-                row["gemm_bf16_fraction"] = row["gflops_per_s"] * 1e9 / gemm_bf16
+                if gemm_bf16:
+                    row["gemm_bf16_fraction"] = row["gflops_per_s"] * 1e9 / gemm_bf16
             rows.append(row)
     report = {"kind": "bench", "machine": machine_info(), "gemm_gflops_per_s": gemm / 1e9, "inputs": inputs,
-              "gemm_bf16_gflops_per_s": gemm_bf16 / 1e9,
+              "gemm_bf16_gflops_per_s": gemm_bf16 / 1e9 if gemm_bf16 else None,
               "gemm_gflop_per_cpu_s": gemm_cpu / 1e9, "rows": rows, "sam_weights": weights or "random (paper config)"}
     if sinkhorn:
         report["sinkhorn"] = []
@@ -373,7 +393,7 @@ def format_report(report: dict) -> str:
              f"load average at start {', '.join(f'{x:.1f}' for x in mach.get('load_average') or [])}.",
              f"Measured fp32 GEMM (2048^3): {report['gemm_gflops_per_s']:.0f} GFLOP/s "
              f"({report.get('gemm_gflop_per_cpu_s', float('nan')):.0f} GFLOP per CPU second); bf16 GEMM "
-             f"{report.get('gemm_bf16_gflops_per_s', float('nan')):.0f} GFLOP/s. One pair per call, median of "
+             f"{_bf16_peak_text(report.get('gemm_bf16_gflops_per_s'))}. One pair per call, median of "
              f"the repeats; CPU ms = process CPU time of a call (all threads); GFLOP = executed matmul/attention FLOPs; "
              f"of GEMM = achieved FLOP/s over the fp32 GEMM's, by wall time and by CPU time; of bf16 GEMM = over the bf16 one.", "",
              "| matcher | keypoints | median ms | CPU ms | matches | GFLOP | GFLOP/s | of GEMM | of GEMM (CPU) | of bf16 GEMM | peak RSS MB | forward peak MB |",
@@ -383,7 +403,7 @@ def format_report(report: dict) -> str:
              "lightglue_full": "LightGlue-ALIKED (full depth, pretrained)"}
     for r in report["rows"]:
         fl = (f"{r['gflop']:.1f} | {r['gflops_per_s']:.0f} | {100 * r['gemm_fraction']:.0f}% | "
-              f"{100 * r.get('gemm_fraction_cpu', float('nan')):.0f}% | {100 * r.get('gemm_bf16_fraction', float('nan')):.0f}%"
+              f"{100 * r.get('gemm_fraction_cpu', float('nan')):.0f}% | {_percent(r.get('gemm_bf16_fraction'))}"
               if "gflop" in r else "- | - | - | - | -")
         lines.append(f"| {names.get(r['matcher'], r['matcher'])} | {r['keypoints']} | {r['median_ms']:.0f} | "
                      f"{r.get('cpu_ms', float('nan')):.0f} | {r['matches']} | "
