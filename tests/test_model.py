@@ -222,12 +222,13 @@ def test_loss_terms_are_the_paper_equations():
 
 def test_tiny_model_learns_synthetic_matching(pair_factory):
     """~200 steps on random keypoints where image1 is a permuted noisy copy: > 90% of true matches on
-    average over three seeds (one 200-step run at lr 1e-2 is chaotic: single seeds land at 82-97%)."""
+    average over three seeds. lr 3e-3: at 1e-2 the runs are chaotic (single seeds 82-97%, and the mean of three
+    89.9% on an AMD EPYC's fp32 kernels); at 3e-3 the seeds land at 94-99.5% (mean 96.2% there)."""
     recovered = []
     for seed in range(3):
         torch.manual_seed(seed)
         model = SAM(input_dim=32, descriptor_dim=32, n_layers=1, num_heads=2, sinkhorn_iterations=20)
-        opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+        opt = torch.optim.Adam(model.parameters(), lr=3e-3)
         for step in range(200):
             data, gt0, gt1 = pair_factory(B=8, M=32, seed=1000 + step, noise=0.1)
             model.train()
