@@ -243,3 +243,17 @@ def test_auto_dtype_resolves_by_hardware(monkeypatch):
     assert precision.autocast_dtype(True, "cpu") == torch.bfloat16
     with pytest.raises(ValueError):
         precision.autocast_dtype("int8", "cpu")
+
+
+def test_shared_exp_limit_follows_the_l2_cache(tmp_path):
+    """The cross-attention branch limit scales with the per-core L2 that Linux reports; unknown: the 7M measured on
+    the 2 MiB machine. On a 512 KiB L2 the 512-keypoint problem (4 heads x 514^2) still takes the shared exp and
+    the 1024-keypoint one flash attention."""
+    size = tmp_path / "size"
+    for text, mib in (("2048K", 2.0), ("512K", 0.5), ("1M", 1.0)):
+        size.write_text(text + "\n")
+        assert attention.l2_cache_mib(str(size)) == mib
+    assert attention.l2_cache_mib(str(tmp_path / "missing")) is None
+    assert attention.shared_exp_max_elements(None) == attention.shared_exp_max_elements(2.0) == 7_000_000
+    small = attention.shared_exp_max_elements(0.5)
+    assert 4 * 514 ** 2 <= small < 4 * 1026 ** 2
