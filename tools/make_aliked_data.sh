@@ -1,35 +1,32 @@
 #!/usr/bin/env bash
 # Rebuild the SAM-ALIKED training and validation data on a fresh machine (data/ is not in git), one command:
-#   bash tools/make_aliked_data.sh            # ~55 min on 2 cores (ALIKED ~1 s per 640x480 image per core)
+#   bash tools/make_aliked_data.sh            # ~60 min on 2 cores (ALIKED ~1 s per 640x480 image and core)
 # Steps whose output exists are skipped, so an interrupted run resumes. What it writes (README "SAM on ALIKED"):
-#   data/aliked/val.h5            390 pairs of the 46 held-out photos (split seed 0, the validation pairs of every table)
-#   data/aliked/train_draw3.h5    TRAIN_PAIRS fresh draws (seed 3) of the 180 training photos, + val_draw3.h5 (held out)
-#   data/train_photos, data/val_photos   links to exactly the photos of each split (textures of the rendered scenes)
-#   data/parallax                 40 rendered training scenes (seeds 100-139), their depth pairs (train.h5)
+#   data/train_photos, data/val_photos   links to exactly the photos of each split (split seed 0: 180 / 46 photos),
+#                                  read off quick RootSIFT pair files of the same split (data/split/)
+#   data/aliked/val.h5            390 pairs of the 46 held-out photos (the validation pairs of every table)
+#   data/parallax                 40 rendered training scenes (seeds 100-139) and their depth pairs (train.h5)
 #   data/parallax_val             12 rendered validation scenes (seeds 200-211), val.h5 (294 pairs)
+#   data/aliked/train_draw3.h5    TRAIN_PAIRS fresh draws (seed 3) of the 180 training photos (+ val_draw3.h5)
 #   *_teacher.h5                  the training files with pretrained LightGlue-ALIKED's labels (samcli prepare teacher)
 # Photos: Debian's wallpaper packages (README "Training images" and "SAM on ALIKED" list them; installed if missing).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-TRAIN_PAIRS=${TRAIN_PAIRS:-1400}
+TRAIN_PAIRS=${TRAIN_PAIRS:-700}
 PHOTOS=(--images /usr/share/wallpapers --images /usr/share/backgrounds --images /usr/share/desktop-base)
 PACKAGES="plasma-workspace-wallpapers mate-backgrounds gnome-backgrounds ukui-wallpapers desktop-base lomiri-wallpapers
   lomiri-wallpapers-16.04 lomiri-wallpapers-20.04 sway-backgrounds"
 # shellcheck disable=SC2086
 dpkg -s $PACKAGES >/dev/null 2>&1 || DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $PACKAGES >/dev/null
-mkdir -p data/aliked
+mkdir -p data/aliked data/split
 log() { echo "[$(date +%H:%M:%S)] $*"; }
 
-homography_pairs() {  # the two photo splits, one core each, side by side
-  [ -f data/aliked/val.h5 ] || { log "validation pairs"; samcli prepare homography "${PHOTOS[@]}" --features aliked \
-      --out data/aliked/unused_train.h5 --val-out data/aliked/val.h5 --only-val --num-pairs 2600 --val-fraction 0.15 \
-      --seed 0 >/dev/null; } &
-  [ -f data/aliked/train_draw3.h5 ] || { log "fresh training pairs"; samcli prepare homography "${PHOTOS[@]}" \
-      --features aliked --out data/aliked/train_draw3.h5 --val-out data/aliked/val_draw3.h5 --num-pairs "$TRAIN_PAIRS" \
-      --val-fraction 0.15 --seed 3 >/dev/null; } &
-  wait
-  python tools/link_training_photos.py data/aliked/train_draw3.h5 data/train_photos
-  python tools/link_training_photos.py data/aliked/val.h5 data/val_photos
+split_photos() {  # RootSIFT is ~50x cheaper than ALIKED: the same split's photos, in 5 minutes
+  [ -f data/split/train_rootsift.h5 ] || samcli prepare homography "${PHOTOS[@]}" --features rootsift \
+      --out data/split/train_rootsift.h5 --val-out data/split/val_rootsift.h5 --num-pairs 1000 --val-fraction 0.15 \
+      --seed 3 >/dev/null
+  python tools/link_training_photos.py data/split/train_rootsift.h5 data/train_photos
+  python tools/link_training_photos.py data/split/val_rootsift.h5 data/val_photos
 }
 
 scenes() {  # folder, textures, first seed, last seed, pair file name
@@ -44,12 +41,18 @@ scenes() {  # folder, textures, first seed, last seed, pair file name
   samcli prepare depth-pairs --index "$d/index.npz" --features-cache "$d/aliked.h5" --out "$d/$name.h5" >/dev/null
 }
 
+log "photo split"
+split_photos
 export OMP_NUM_THREADS=1  # two jobs side by side, one core each
-homography_pairs
-log "rendered scenes"
-scenes data/parallax data/train_photos 100 139 train &
-scenes data/parallax_val data/val_photos 200 211 val &
+log "validation pairs; rendered scenes"
+[ -f data/aliked/val.h5 ] || samcli prepare homography "${PHOTOS[@]}" --features aliked --out data/aliked/unused_train.h5 \
+    --val-out data/aliked/val.h5 --only-val --num-pairs 2600 --val-fraction 0.15 --seed 0 >/dev/null &
+{ scenes data/parallax data/train_photos 100 139 train; scenes data/parallax_val data/val_photos 200 211 val; } &
 wait
+log "fresh training pairs"
+[ -f data/aliked/train_draw3.h5 ] || samcli prepare homography "${PHOTOS[@]}" --features aliked \
+    --out data/aliked/train_draw3.h5 --val-out data/aliked/val_draw3.h5 --num-pairs "$TRAIN_PAIRS" --val-fraction 0.15 \
+    --seed 3 --workers 2 >/dev/null
 unset OMP_NUM_THREADS
 for f in data/aliked/train_draw3 data/parallax/train; do
   [ -f "${f}_teacher.h5" ] || { log "teacher labels of $f.h5"; samcli prepare teacher --data "$f.h5" --out "${f}_teacher.h5" >/dev/null; }
