@@ -4,15 +4,16 @@
 # Steps whose output exists are skipped, so an interrupted run resumes. What it writes (README "SAM on ALIKED"):
 #   data/train_photos, data/val_photos   links to exactly the photos of each split (split seed 0: 180 / 46 photos),
 #                                  read off quick RootSIFT pair files of the same split (data/split/)
-#   data/aliked/val.h5            390 pairs of the 46 held-out photos (the validation pairs of every table)
+#   data/aliked/val.h5            300 pairs of the 46 held-out photos (--only-val writes --num-pairs pairs)
 #   data/parallax                 40 rendered training scenes (seeds 100-139) and their depth pairs (train.h5)
 #   data/parallax_val             12 rendered validation scenes (seeds 200-211), val.h5 (294 pairs)
-#   data/aliked/train_draw3.h5    TRAIN_PAIRS fresh draws (seed 3) of the 180 training photos (+ val_draw3.h5)
+#   data/aliked/train_draw3.h5    85 % of TRAIN_PAIRS (400) fresh draws (seed 3) of the 180 training photos; the
+#                                 rest of the draws (val_draw3.h5) are of the held-out photos
 #   *_teacher.h5                  the training files with pretrained LightGlue-ALIKED's labels (samcli prepare teacher)
 # Photos: Debian's wallpaper packages (README "Training images" and "SAM on ALIKED" list them; installed if missing).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-TRAIN_PAIRS=${TRAIN_PAIRS:-700}
+TRAIN_PAIRS=${TRAIN_PAIRS:-400}
 PHOTOS=(--images /usr/share/wallpapers --images /usr/share/backgrounds --images /usr/share/desktop-base)
 PACKAGES="plasma-workspace-wallpapers mate-backgrounds gnome-backgrounds ukui-wallpapers desktop-base lomiri-wallpapers
   lomiri-wallpapers-16.04 lomiri-wallpapers-20.04 sway-backgrounds"
@@ -46,7 +47,7 @@ split_photos
 export OMP_NUM_THREADS=1  # two jobs side by side, one core each
 log "validation pairs; rendered scenes"
 [ -f data/aliked/val.h5 ] || samcli prepare homography "${PHOTOS[@]}" --features aliked --out data/aliked/unused_train.h5 \
-    --val-out data/aliked/val.h5 --only-val --num-pairs 2600 --val-fraction 0.15 --seed 0 >/dev/null &
+    --val-out data/aliked/val.h5 --only-val --num-pairs 300 --val-fraction 0.15 --seed 0 >/dev/null &
 { scenes data/parallax data/train_photos 100 139 train; scenes data/parallax_val data/val_photos 200 211 val; } &
 wait
 log "fresh training pairs"
