@@ -10,6 +10,8 @@ Same function, float rounding aside; training always takes the reference path.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -55,7 +57,7 @@ def shared_cross_attention(q0, k0, v0, q1, k1, v1, mask0=None, mask1=None):
 def l2_cache_mib(path: str = "/sys/devices/system/cpu/cpu0/cache/index2/size") -> float | None:
     """Per-core L2 cache in MiB as Linux reports it ('2048K'), or None where it does not."""
     try:
-        text = open(path).read().strip().upper()
+        text = Path(path).read_text().strip().upper()
         return float(text[:-1]) / 1024 if text.endswith("K") else float(text[:-1]) if text.endswith("M") else None
     except (OSError, ValueError):
         return None
@@ -65,7 +67,7 @@ def shared_exp_max_elements(l2_mib: float | None) -> int:
     """Largest B*H*M'*N' for which materialising exp(S) once beats two flash-attention calls on a CPU: ~3.5M
     elements per MiB of per-core L2, from the crossovers on two 2-core machines (4 heads): an Intel Xeon with 2 MiB
     (shared exp faster up to ~1.4k x 1.4k tokens, 7M) and an AMD EPYC with 512 KiB (faster at 512 keypoints, 1.06M;
-    slower at 1024, 4.2M: 498 against 429 ms a pair for the shipped model). 7M where the cache size is unknown."""
+    slower at 1024, 4.2M: 179 against 165 ms a pair for the shipped model). 7M where the cache size is unknown."""
     return int(3.5e6 * l2_mib) if l2_mib else 7_000_000
 
 
