@@ -73,7 +73,7 @@ def test_cli_rejects_bad_options():
 def test_bf16_peak_is_not_measured_where_bf16_is_emulated(monkeypatch):
     """Without AMX / AVX512-BF16 a 2048^3 bf16 matmul takes minutes (emulated) and auto runs fp32: the report
     says the peak was not measured instead of timing it, and the bf16 column reads '-'."""
-    monkeypatch.setattr(bench, "bf16_gemm_is_fast", lambda: False)
+    monkeypatch.setattr(bench, "cpu_has_fast_bf16", lambda: False)
     report = bench.run_bench([16], ["sam_fp32"], repeats=1, warmup=0, batch=0, e2e_keypoints=None, sinkhorn=False)
     assert report["gemm_bf16_gflops_per_s"] is None and report["gemm_gflops_per_s"] > 0
     assert "gemm_bf16_fraction" not in report["rows"][0] and report["rows"][0]["gemm_fraction"] > 0

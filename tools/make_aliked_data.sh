@@ -46,6 +46,7 @@ log "photo split"
 split_photos
 export OMP_NUM_THREADS=1  # two jobs side by side, one core each
 log "validation pairs; rendered scenes"
+# --only-val writes only --val-out (--out names the train file it would have made)
 [ -f data/aliked/val.h5 ] || samcli prepare homography "${PHOTOS[@]}" --features aliked --out data/aliked/unused_train.h5 \
     --val-out data/aliked/val.h5 --only-val --num-pairs 300 --val-fraction 0.15 --seed 0 >/dev/null &
 { scenes data/parallax data/train_photos 100 139 train; scenes data/parallax_val data/val_photos 200 211 val; } &
@@ -58,5 +59,4 @@ unset OMP_NUM_THREADS
 for f in data/aliked/train_draw3 data/parallax/train; do
   [ -f "${f}_teacher.h5" ] || { log "teacher labels of $f.h5"; samcli prepare teacher --data "$f.h5" --out "${f}_teacher.h5" >/dev/null; }
 done
-rm -f data/aliked/unused_train.h5
 log "done"

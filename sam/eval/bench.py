@@ -32,7 +32,7 @@ from pathlib import Path
 
 import torch
 
-from ..precision import autocast_dtype
+from ..precision import cpu_has_fast_bf16
 from .timing import time_calls
 
 KEYPOINTS = (512, 1024, 2048, 4096)
@@ -129,12 +129,6 @@ def gemm_flops_per_second(n: int = 2048, repeats: int = 5, dtype=torch.float32) 
     a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
     med, _, cpu = time_calls(lambda: a @ b, repeats, 2)
     return 2 * n ** 3 / med, 2 * n ** 3 / max(cpu, 1e-9)
-
-
-def bf16_gemm_is_fast() -> bool:
-    """Whether a bf16 matmul runs on bf16 hardware here (AMX / AVX512-BF16 CPU, bf16-capable CUDA): only then is
-    its peak worth measuring, and only then does `inference_dtype: auto` use bf16."""
-    return autocast_dtype("auto", "cpu") == torch.bfloat16
 
 
 def _percent(fraction) -> str:
@@ -345,7 +339,7 @@ def run_bench(keypoints=KEYPOINTS, matchers=("sam", "superglue"), repeats: int =
         torch.set_num_threads(int(threads))
     say = progress or (lambda text: None)
     gemm_bf16 = None
-    if bf16_gemm_is_fast():
+    if cpu_has_fast_bf16():  # the rule of inference_dtype auto: only there does any network run bf16
         say("fp32 and bf16 GEMM throughput")
         gemm_bf16 = gemm_flops_per_second(dtype=torch.bfloat16)[0]
     else:  # emulated bf16 (no AMX / AVX512-BF16) runs at ~1 GFLOP/s: minutes for one 2048^3 product, and no network uses it
