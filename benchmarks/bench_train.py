@@ -1,7 +1,9 @@
 """Training throughput (pairs/s) at 512 keypoints for the paper config and the CPU recipes, per code path:
 
-- reference: log-space Sinkhorn (`model.train_sinkhorn_mode=log`), fp32 -- the code of earlier releases;
-- fast: exp-domain Sinkhorn (the default; the reference's gradients, tests/test_fast_paths.py), fp32;
+- reference: log-space Sinkhorn (`model.train_sinkhorn_mode=log`) and shared-S cross-attention
+  (`model.train_cross_attention=shared`), fp32 -- the code of earlier releases;
+- fast: exp-domain Sinkhorn and flash cross-attention (the defaults; the reference's gradients,
+  tests/test_fast_paths.py), fp32;
 - fast + bf16: the same under bf16 autocast of the network (`train.bf16`), where the CPU has AMX/AVX512-BF16.
 
     python benchmarks/bench_train.py [--steps 4] [--batch-size 8] [--keypoints 512] [--threads N]
@@ -39,12 +41,13 @@ def batch(B, K, dim, seed=0):
     return {"image0": img(), "image1": img()}, {"gt_matches0": gt0, "gt_matches1": gt1}
 
 
-PATHS = {"reference": ("log", False), "fast": ("exp", False), "fast + bf16": ("exp", True)}
+# path -> (train_sinkhorn_mode, train_cross_attention, bf16 autocast)
+PATHS = {"reference": ("log", "shared", False), "fast": ("exp", "flash", False), "fast + bf16": ("exp", "flash", True)}
 
 
 def pairs_per_second(conf: dict, steps: int, B: int, K: int, path: str = "fast") -> float:
-    mode, bf16 = PATHS[path]
-    model = SAM({**conf, "train_sinkhorn_mode": mode}).train()
+    sinkhorn, cross, bf16 = PATHS[path]
+    model = SAM({**conf, "train_sinkhorn_mode": sinkhorn, "train_cross_attention": cross}).train()
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
     data, gt = batch(B, K, conf["input_dim"])
     times = []

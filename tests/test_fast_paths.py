@@ -1,6 +1,6 @@
 """Fast paths give the reference results: at inference shared-exp / flash cross-attention, folded
 projections, exp-domain Sinkhorn (fp32, and bf16 autocast within a stated agreement); in training the
-exp-domain Sinkhorn gives the log-space reference's loss and gradients."""
+exp-domain Sinkhorn and the flash cross-attention give the reference's loss and gradients."""
 import copy
 
 import pytest
@@ -214,13 +214,18 @@ def _loss_and_grads(model, data, gt, seed=3):
     return loss.item(), torch.cat([p.grad.flatten() for p in model.parameters() if p.grad is not None])
 
 
+@pytest.mark.parametrize("reference", [("train_sinkhorn_mode", "log"), ("train_cross_attention", "shared")])
 @pytest.mark.parametrize("alpha", [30.0, 400.0])  # 400: a calibrated nn_init, most exp() arguments underflow
-def test_training_exp_sinkhorn_gives_the_reference_gradients(pair_factory, alpha):
-    """Training's exp-domain Sinkhorn (the default) against the log-space reference: the same loss and the
-    same gradient vector within 1e-4 relative (fp32 summation order), on a padded, masked batch."""
+def test_training_fast_paths_give_the_reference_gradients(pair_factory, alpha, reference):
+    """Each of training's fast paths (the defaults) against its reference -- exp-domain against log-space Sinkhorn,
+    flash against shared-S cross-attention: the same loss and the same gradient vector within 1e-5 relative
+    (fp32 summation order gives 1-4e-6 here; a 1 % change of one cross-attention softmax's temperature 2-4e-5),
+    on a padded, masked batch."""
+    key, value = reference
     fast = structured_model(alpha_init=alpha).train()
+    assert fast.conf[key] != value
     ref = copy.deepcopy(fast)
-    ref.conf = {**fast.conf, "train_sinkhorn_mode": "log"}
+    ref.conf = {**fast.conf, key: value}
     pairs = [pair_factory(M=m, dim=32, seed=s) for m, s in ((40, 0), (31, 1))]
     data = padded_batch([p[0] for p in pairs])
     M = data["image0"]["keypoints"].shape[1]
@@ -228,8 +233,8 @@ def test_training_exp_sinkhorn_gives_the_reference_gradients(pair_factory, alpha
     gt = {"gt_matches0": torch.stack([pad(p[1][0]) for p in pairs]), "gt_matches1": torch.stack([pad(p[2][0]) for p in pairs])}
     loss_f, grad_f = _loss_and_grads(fast, data, gt)
     loss_r, grad_r = _loss_and_grads(ref, data, gt)
-    assert abs(loss_f - loss_r) <= 1e-4 * abs(loss_r), (loss_f, loss_r)
-    assert (grad_f - grad_r).norm() <= 1e-4 * grad_r.norm(), ((grad_f - grad_r).norm(), grad_r.norm())
+    assert abs(loss_f - loss_r) <= 1e-5 * abs(loss_r), (loss_f, loss_r)
+    assert (grad_f - grad_r).norm() <= 1e-5 * grad_r.norm(), ((grad_f - grad_r).norm(), grad_r.norm())
 
 
 def test_auto_dtype_resolves_by_hardware(monkeypatch):

@@ -6,7 +6,11 @@ softmax(S) V1 for image 0 and softmax(S^T) V0 for image 1.
 Inference fast path (`MultiLevelAttentionLayer.forward(..., fast=True)`, no autograd): one exp of S
 serves both softmaxes for small problems, two flash-attention calls for large ones (cheaper than
 materialising S once it leaves the cache), and out_self / out_cross are folded into the first MLP layer.
-Same function, float rounding aside; training always takes the reference path.
+Same function, float rounding aside.
+
+Training (autograd on) takes the reference layer with the cross-attention the model's `train_cross_attention`
+names: "flash" (the default: the two fused calls, differentiable, the reference's gradients; S and its two
+softmaxes are never stored for backward) or "shared" (the reference, S materialised once).
 """
 from __future__ import annotations
 
@@ -52,6 +56,17 @@ def shared_cross_attention(q0, k0, v0, q1, k1, v1, mask0=None, mask1=None):
     attn01 = masked_softmax(sim, m1, -1)
     attn10 = masked_softmax(sim, m0, -2)
     return attn01 @ v1, attn10.transpose(-1, -2) @ v0
+
+
+def flash_cross_attention(q0, k0, v0, q1, k1, v1, mask0=None, mask1=None):
+    """`shared_cross_attention` as two fused attention calls: softmax(S) V1 = SDPA(q0, k1, v1) and
+    softmax(S^T) V0 = SDPA(k1, q0, v0) with S's scale. Same shapes, same values up to rounding, differentiable;
+    in training ~3x less time than materialising S (fwd + bwd, 8 pairs of 514 tokens, 4 heads, on a CPU)."""
+    scale = q0.shape[-1] ** -0.5
+    m1 = mask1[:, None, None, :] if mask1 is not None else None
+    m0 = mask0[:, None, None, :] if mask0 is not None else None
+    return (F.scaled_dot_product_attention(q0, k1, v1, attn_mask=m1, scale=scale),
+            F.scaled_dot_product_attention(k1, q0, v0, attn_mask=m0, scale=scale))
 
 
 def l2_cache_mib(path: str = "/sys/devices/system/cpu/cpu0/cache/index2/size") -> float | None:
@@ -130,11 +145,7 @@ def fast_cross_attention(q0, k0, v0, q1, k1, v1, mask0=None, mask1=None):
             if len(outs) == 1:
                 return outs[0]
             return torch.cat([o[0] for o in outs]), torch.cat([o[1] for o in outs])
-    scale = D ** -0.5
-    m1 = mask1[:, None, None, :] if mask1 is not None else None
-    m0 = mask0[:, None, None, :] if mask0 is not None else None
-    return (F.scaled_dot_product_attention(q0, k1, v1, attn_mask=m1, scale=scale),
-            F.scaled_dot_product_attention(k1, q0, v0, attn_mask=m0, scale=scale))
+    return flash_cross_attention(q0, k0, v0, q1, k1, v1, mask0, mask1)
 
 
 def self_attention(q, k, v, mask=None):
@@ -207,16 +218,18 @@ class MultiLevelAttentionLayer(nn.Module):
         mlp0, mlp1 = self.mlps
         return self._mlp_fast(mlp0, x0, sa0, ca0), self._mlp_fast(mlp1, x1, sa1, ca1)
 
-    def forward(self, x0, x1, mask0=None, mask1=None, fast: bool = False):
+    def forward(self, x0, x1, mask0=None, mask1=None, fast: bool = False, flash_cross: bool = False):
         """x0 [B, M', C], x1 [B, N', C] (image + group tokens); masks [B, M'], [B, N'] -> updated x0, x1.
-        fast=True: the inference path (call it only without autograd)."""
+        fast=True: the inference path (call it only without autograd). flash_cross: the reference layer with
+        `flash_cross_attention` instead of `shared_cross_attention` (training's default)."""
         if fast:
             return self._forward_fast(x0, x1, mask0, mask1)
         q0, k0, v0 = self._qkv(x0)
         q1, k1, v1 = self._qkv(x1)
         sa0 = merge_heads(self_attention(q0, k0, v0, mask0))
         sa1 = merge_heads(self_attention(q1, k1, v1, mask1))
-        ca0, ca1 = shared_cross_attention(q0, k0, v0, q1, k1, v1, mask0, mask1)
+        cross_attention = flash_cross_attention if flash_cross else shared_cross_attention
+        ca0, ca1 = cross_attention(q0, k0, v0, q1, k1, v1, mask0, mask1)
         ca0, ca1 = merge_heads(ca0), merge_heads(ca1)
         mlp0, mlp1 = self.mlps
         x0 = x0 + mlp0(torch.cat([x0, self.out_self(sa0), self.out_cross(ca0)], -1))

@@ -35,6 +35,7 @@ default_conf = {
     "sinkhorn_mode": "exp",      # exp: exp-domain iterations (same iterates) | log: the log-space reference
     "inference_dtype": "auto",   # auto (bf16 on AMX/AVX512-BF16 CPUs and CUDA, else fp32) | float32 | bfloat16 | float16
     "train_sinkhorn_mode": "exp",  # training: exp (exp-domain iterations, the reference's gradients) | log (reference)
+    "train_cross_attention": "flash",  # training: flash (two fused calls, the reference's gradients) | shared (reference)
     "keypoint_norm": 0.7,
     # ablation switches (paper Tables 3-5)
     "group_token": "selection",  # selection | random | learnable
@@ -55,6 +56,7 @@ default_conf = {
 
 
 SINKHORN_MODES = ("exp", "log")
+CROSS_ATTENTION_MODES = ("flash", "shared")
 INFERENCE_DTYPES = ("auto", *DTYPES)
 
 
@@ -99,6 +101,8 @@ class SAM(nn.Module):
         for key in ("sinkhorn_mode", "train_sinkhorn_mode"):
             if conf[key] not in SINKHORN_MODES:
                 raise ValueError(f"{key} must be one of {SINKHORN_MODES}, not {conf[key]!r}")
+        if conf["train_cross_attention"] not in CROSS_ATTENTION_MODES:
+            raise ValueError(f"train_cross_attention must be one of {CROSS_ATTENTION_MODES}, not {conf['train_cross_attention']!r}")
         if conf["inference_dtype"] not in INFERENCE_DTYPES:
             raise ValueError(f"inference_dtype must be one of {tuple(INFERENCE_DTYPES)}, not {conf['inference_dtype']!r}")
         self.conf = conf
@@ -199,8 +203,9 @@ class SAM(nn.Module):
         g1 = self.group_selection(f1, mask1)
         x0, x1 = torch.cat([f0, g0], 1), torch.cat([f1, g1], 1)
         tmask0, tmask1 = self._token_mask(mask0, B, k, f0.device), self._token_mask(mask1, B, k, f1.device)
+        flash_cross = torch.is_grad_enabled() and self.conf["train_cross_attention"] == "flash"
         for layer in self.layers:
-            x0, x1 = layer(x0, x1, tmask0, tmask1, fast=fast)
+            x0, x1 = layer(x0, x1, tmask0, tmask1, fast=fast, flash_cross=flash_cross)
         f0, g0 = x0[:, :M], x0[:, M:]
         f1, g1 = x1[:, :N], x1[:, N:]
         g0, probs0, logp0, _ = self.grouping(f0, g0, mask0)

@@ -80,6 +80,12 @@ def _logsumexp_floored(x: torch.Tensor, dim: int) -> torch.Tensor:
     return (x - m).clamp_(min=EXP_FLOOR).exp_().sum(dim).log_() + m.squeeze(dim)
 
 
+def _matvec(K: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """K b for K [B, M, N], b [B, N] -> [B, M], as the row-vector product b K^T: for a batch of 8 planes of
+    513 x 513, CPU bmm with a column vector takes 8x longer (1.6 against 0.2 ms, 2 threads; alike at batch 1)."""
+    return torch.bmm(b[:, None, :], K.transpose(1, 2))[:, 0]
+
+
 def exp_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: int,
                           mask0: torch.Tensor | None = None, mask1: torch.Tensor | None = None,
                           tol: float = 0.0) -> torch.Tensor:
@@ -111,14 +117,14 @@ def exp_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: in
     a, b = torch.ones_like(mu), torch.ones_like(nu)
     absorbed = 0
     for it in range(1, iters):
-        Kb = torch.bmm(K, b[:, :, None])[..., 0].masked_fill_(~rows, 1.0)
+        Kb = _matvec(K, b).masked_fill_(~rows, 1.0)
         a = mu / Kb
         Ka = torch.bmm(a[:, None, :], K)[:, 0].masked_fill_(~cols, 1.0)
         b = nu / Ka
         spread = torch.maximum(b.amax(1) / Kb.amin(1), a.amax(1) / Ka.amin(1)).max().item()
         if not math.isfinite(spread):
             return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
-        if tol > 0 and it % 10 == 9 and (a * torch.bmm(K, b[:, :, None])[..., 0] - mu).abs().sum(1).max() < tol:
+        if tol > 0 and it % 10 == 9 and (a * _matvec(K, b) - mu).abs().sum(1).max() < tol:
             break  # the reference's stopping rule, at the same iterations
         if spread > math.exp(SPREAD) and it < iters - 1:
             absorbed += 1
