@@ -164,6 +164,33 @@ def test_exp_sinkhorn_wide_score_range_like_a_trained_model():
     assert torch.allclose(out, ref, atol=2e-3, rtol=1e-5), (out - ref).abs().max()
 
 
+@pytest.mark.parametrize("scale", [1.0, 3.0, 25.0])  # 25: foldings between the hand-written segments
+def test_exp_sinkhorn_backward_equals_the_log_reference(scale, monkeypatch):
+    """Training's exp-domain Sinkhorn (its scaling updates with the hand-written backward) against autograd
+    through the log-space reference, in float64 on a masked batch: the same gradients with respect to the
+    scores and the dustbin (1e-8 relative)."""
+    from sam.model import sinkhorn
+
+    statuses = []
+    real = sinkhorn._ScalingUpdates.apply
+    monkeypatch.setattr(sinkhorn._ScalingUpdates, "apply",
+                        lambda *a: (real(*a), statuses.append(a[-1]["status"]))[0])
+    m0 = torch.stack([torch.arange(40) < 40, torch.arange(40) < 31])
+    m1 = torch.stack([torch.arange(33) < 25, torch.arange(33) < 33])
+    weights = torch.randn(2, 41, 34, generator=torch.Generator().manual_seed(7), dtype=torch.float64)
+    grads = []
+    for transport in (exp_optimal_transport, log_optimal_transport):
+        scores = _scores(2, 40, 33, seed=1, scale=scale).double().requires_grad_()
+        bin_ = torch.tensor(1.0, dtype=torch.float64, requires_grad=True)
+        out = transport(scores, bin_, 25, m0, m1)
+        valid = out > -1e8
+        (out.clamp(min=-1e3) * weights * valid).sum().backward()  # any loss of the valid entries
+        grads.append(torch.cat([scores.grad.flatten(), bin_.grad.flatten()]))
+    assert statuses and statuses[-1] == "done"
+    assert ("fold" in statuses) == (scale == 25.0)
+    assert (grads[0] - grads[1]).norm() <= 1e-8 * grads[1].norm(), (grads[0] - grads[1]).norm() / grads[1].norm()
+
+
 @pytest.mark.parametrize("tol", [1e-2, 1e-3])
 def test_early_stopped_sinkhorn_meets_marginals(tol):
     scores = _scores(2, 64, 50, seed=2)

@@ -3,7 +3,7 @@
 `log_optimal_transport` is the reference (log-space iterations). `exp_optimal_transport` runs the very same
 iterates in the exp domain (two matrix-vector products per iteration instead of two log-sum-exps, one exp()
 in all instead of two per iteration) for inference and training (it is differentiable: the gradients are the
-reference's, tested), and falls back to the reference when fp32 cannot hold its scalings.
+reference's, tested; training's backward of the iterations is written out, `_ScalingUpdates`), and falls back to the reference when fp32 cannot hold its scalings.
 """
 from __future__ import annotations
 
@@ -86,6 +86,67 @@ def _matvec(K: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.bmm(b[:, None, :], K.transpose(1, 2))[:, 0]
 
 
+def _vecmat(a: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """K^T a for K [B, M, N], a [B, M] -> [B, N]."""
+    return torch.bmm(a[:, None, :], K)[:, 0]
+
+
+def _spread(a, b, Kb, Ka) -> float:
+    """How far the scalings have drifted (see SPREAD): a python float, inf/nan where they are not finite."""
+    return torch.maximum(b.amax(1) / Kb.amin(1), a.amax(1) / Ka.amin(1)).max().item()
+
+
+class _ScalingUpdates(torch.autograd.Function):
+    """Up to `steps` scaling updates a = mu / (K b), b = nu / (K^T a) from b = 1 (masked rows / columns held at 1
+    in K b / K^T a): the very iterates of `exp_optimal_transport`'s loop, with the unrolled iterations' exact
+    gradient with respect to K written out. Autograd would write two full [B, M+1, N+1] outer products per
+    iteration and add them into K's gradient; here the rank-1 terms are stacked and summed by one batched GEMM,
+    and only vectors are kept for backward.
+    forward(K, mu, nu, rows, cols, steps, info) -> (a, b) after info["steps"] updates: all of them, or fewer where
+    the scalings must be folded into K first (info["status"] "fold", as the loop's SPREAD rule) or are not finite
+    ("nonfinite"); otherwise "done"."""
+
+    @staticmethod
+    def forward(ctx, K, mu, nu, rows, cols, steps, info):
+        b = torch.ones_like(nu)
+        As, Bs, Kbs, Kas = [], [b], [], []
+        info["status"] = "done"
+        for i in range(steps):
+            Kb = _matvec(K, b).masked_fill_(~rows, 1.0)
+            a = mu / Kb
+            Ka = _vecmat(a, K).masked_fill_(~cols, 1.0)
+            b = nu / Ka
+            As.append(a), Bs.append(b), Kbs.append(Kb), Kas.append(Ka)
+            spread = _spread(a, b, Kb, Ka)
+            if not math.isfinite(spread):
+                info["status"] = "nonfinite"
+                break
+            if spread > math.exp(SPREAD) and i < steps - 1:
+                info["status"] = "fold"
+                break
+        info["steps"] = len(As)
+        ctx.save_for_backward(K, torch.stack(As), torch.stack(Bs), torch.stack(Kbs), torch.stack(Kas), rows, cols)
+        return a, b
+
+    @staticmethod
+    def backward(ctx, grad_a, grad_b):
+        K, As, Bs, Kbs, Kas, rows, cols = ctx.saved_tensors
+        ga = torch.zeros_like(As[0]) if grad_a is None else grad_a
+        gb = torch.zeros_like(Bs[0]) if grad_b is None else grad_b
+        left, right = [], []  # dL/dK = sum_i left_i right_i^T
+        for t in reversed(range(len(As))):  # update t: Kb = K b_t, a = mu / Kb, Ka = K^T a, b_{t+1} = nu / Ka
+            a, Kb, Ka = As[t], Kbs[t], Kas[t]
+            g_ka = (-gb * Bs[t + 1] / Ka).masked_fill_(~cols, 0.0)
+            ga = ga + _matvec(K, g_ka)
+            g_kb = (-ga * a / Kb).masked_fill_(~rows, 0.0)
+            gb = _vecmat(g_kb, K)
+            left += [a, g_kb]
+            right += [g_ka, Bs[t]]
+            ga = torch.zeros_like(ga)  # an earlier update's a reaches the output only through its own Ka
+        grad_K = torch.bmm(torch.stack(left, 2), torch.stack(right, 1))
+        return grad_K, None, None, None, None, None, None
+
+
 def exp_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: int,
                           mask0: torch.Tensor | None = None, mask1: torch.Tensor | None = None,
                           tol: float = 0.0) -> torch.Tensor:
@@ -97,8 +158,10 @@ def exp_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: in
     (stabilised Sinkhorn). K's exponents are floored at EXP_FLOOR; every iteration checks that the
     floored entries cannot matter (see SPREAD) and otherwise folds the scalings into u, v and
     recomputes K from the exact couplings. The result is C + u + v from the exact couplings.
-    Differentiable (its in-place updates touch only tensors that backward does not need). Falls back to the reference for empty images, zero
-    iterations, non-finite values or more than MAX_ABSORB foldings.
+    Differentiable: with autograd on (training, tol 0) the scaling updates between foldings run as
+    `_ScalingUpdates`, whose hand-written backward is the unrolled iterations' exact gradient at a fraction of
+    autograd's memory traffic; the foldings and everything around them are ordinary autograd. Falls back to the
+    reference for empty images, zero iterations, non-finite values or more than MAX_ABSORB foldings.
     """
     B, M, N = scores.shape
     if M == 0 or N == 0 or iters < 1 or not torch.isfinite(scores).all():
@@ -116,12 +179,29 @@ def exp_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: in
     K = kernel(u, v)
     a, b = torch.ones_like(mu), torch.ones_like(nu)
     absorbed = 0
+    if K.requires_grad and tol == 0:  # training: the loop's iterates and foldings, a cheaper exact backward
+        done = 1
+        while done < iters:
+            info = {}
+            a, b = _ScalingUpdates.apply(K, mu, nu, rows, cols, iters - done, info)
+            done += info["steps"]
+            if info["status"] == "nonfinite":
+                return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
+            if info["status"] == "fold":
+                absorbed += 1
+                if absorbed > MAX_ABSORB:
+                    return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
+                u = u + a.log().masked_fill(~rows, 0.0)
+                v = v + b.log().masked_fill(~cols, 0.0)
+                K = kernel(u, v)
+                a, b = torch.ones_like(mu), torch.ones_like(nu)
+        iters = 1  # the loop below is inference's
     for it in range(1, iters):
         Kb = _matvec(K, b).masked_fill_(~rows, 1.0)
         a = mu / Kb
-        Ka = torch.bmm(a[:, None, :], K)[:, 0].masked_fill_(~cols, 1.0)
+        Ka = _vecmat(a, K).masked_fill_(~cols, 1.0)
         b = nu / Ka
-        spread = torch.maximum(b.amax(1) / Kb.amin(1), a.amax(1) / Ka.amin(1)).max().item()
+        spread = _spread(a, b, Kb, Ka)
         if not math.isfinite(spread):
             return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
         if tol > 0 and it % 10 == 9 and (a * _matvec(K, b) - mu).abs().sum(1).max() < tol:
