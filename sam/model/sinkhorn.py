@@ -3,7 +3,8 @@
 `log_optimal_transport` is the reference (log-space iterations). `exp_optimal_transport` runs the very same
 iterates in the exp domain (two matrix-vector products per iteration instead of two log-sum-exps, one exp()
 in all instead of two per iteration) for inference and training (it is differentiable: the gradients are the
-reference's, tested; training's backward of the iterations is written out, `_ScalingUpdates`), and falls back to the reference when fp32 cannot hold its scalings.
+reference's, tested; training's backward of the iterations is written out, `_ScalingUpdates`), and falls back
+to the reference when fp32 cannot hold its scalings.
 """
 from __future__ import annotations
 
