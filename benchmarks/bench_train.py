@@ -6,7 +6,9 @@
   tests/test_fast_paths.py), fp32;
 - fast + bf16: the same under bf16 autocast of the network (`train.bf16`), where the CPU has AMX/AVX512-BF16.
 
-    python benchmarks/bench_train.py [--steps 4] [--batch-size 8] [--keypoints 512] [--threads N]
+    python benchmarks/bench_train.py [--steps 4] [--batch-size 8] [--keypoints 512] [--threads N] [--profile N]
+
+--profile N: also print the N operators with the most self CPU time in two fast fp32 steps of the ALIKED CPU recipe.
 
 Random keypoints and descriptors with ground truth from a known permutation, at the recipe's own score scale
 (nn_init's alpha puts most exp() arguments into underflow, as a trained model does); one optimizer step =
@@ -45,21 +47,41 @@ def batch(B, K, dim, seed=0):
 PATHS = {"reference": ("log", "shared", False), "fast": ("exp", "flash", False), "fast + bf16": ("exp", "flash", True)}
 
 
-def pairs_per_second(conf: dict, steps: int, B: int, K: int, path: str = "fast") -> float:
+def training_step(conf: dict, B: int, K: int, path: str = "fast"):
+    """-> step(): one optimizer step of a fresh model of `conf` on one random batch, along `path`."""
     sinkhorn, cross, bf16 = PATHS[path]
     model = SAM({**conf, "train_sinkhorn_mode": sinkhorn, "train_cross_attention": cross}).train()
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
     data, gt = batch(B, K, conf["input_dim"])
-    times = []
-    for i in range(steps + 1):  # the first step warms up allocators
-        t = time.perf_counter()
+
+    def step():
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
             loss = model.loss(model(data), gt)["total"].mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
+    return step
+
+
+def pairs_per_second(conf: dict, steps: int, B: int, K: int, path: str = "fast") -> float:
+    step = training_step(conf, B, K, path)
+    times = []
+    for i in range(steps + 1):  # the first step warms up allocators
+        t = time.perf_counter()
+        step()
         times.append(time.perf_counter() - t)
     return B / (sorted(times[1:])[len(times[1:]) // 2])
+
+
+def print_profile(conf: dict, B: int, K: int, rows: int):
+    from torch.profiler import ProfilerActivity, profile
+
+    step = training_step(conf, B, K, "fast")
+    step()
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        step()
+        step()
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows, max_name_column_width=60))
 
 
 def main():
@@ -68,6 +90,7 @@ def main():
     ap.add_argument("--batch-size", type=int, default=8)
     ap.add_argument("--keypoints", type=int, default=512)
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--profile", type=int, default=0, metavar="N")
     a = ap.parse_args()
     if a.threads:
         torch.set_num_threads(a.threads)
@@ -84,6 +107,8 @@ def main():
         speeds = [pairs_per_second(conf, a.steps, a.batch_size, a.keypoints, p) for p in paths]
         print(f"| {name} | {n / 1e6:.2f}M | " + " | ".join(f"{v:.2f}" for v in speeds)
               + f" | x{max(speeds[1:]) / speeds[0]:.2f} |", flush=True)
+    if a.profile:
+        print_profile(recipes["CPU recipe, ALIKED (configs/cpu_aliked.yaml)"], a.batch_size, a.keypoints, a.profile)
 
 
 if __name__ == "__main__":
