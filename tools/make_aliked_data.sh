@@ -9,6 +9,7 @@
 #   data/parallax_val             12 rendered validation scenes (seeds 200-211), val.h5 (294 pairs)
 #   data/aliked/train_draw3.h5    85 % of TRAIN_PAIRS (400) fresh draws (seed 3) of the 180 training photos; the
 #                                 rest of the draws (val_draw3.h5) are of the held-out photos
+#   data/kpval/val_k1024.h5       100 pairs of the held-out photos at 1024 keypoints (README "Image size")
 #   *_teacher.h5                  the training files with pretrained LightGlue-ALIKED's labels (samcli prepare teacher)
 # Photos: Debian's wallpaper packages (README "Training images" and "SAM on ALIKED" list them; installed if missing).
 set -euo pipefail
@@ -19,7 +20,7 @@ PACKAGES="plasma-workspace-wallpapers mate-backgrounds gnome-backgrounds ukui-wa
   lomiri-wallpapers-16.04 lomiri-wallpapers-20.04 sway-backgrounds"
 # shellcheck disable=SC2086
 dpkg -s $PACKAGES >/dev/null 2>&1 || DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $PACKAGES >/dev/null
-mkdir -p data/aliked data/split
+mkdir -p data/aliked data/split data/kpval
 log() { echo "[$(date +%H:%M:%S)] $*"; }
 
 split_photos() {  # RootSIFT is ~50x cheaper than ALIKED: the same split's photos, in 5 minutes
@@ -55,6 +56,9 @@ log "fresh training pairs"
 [ -f data/aliked/train_draw3.h5 ] || samcli prepare homography "${PHOTOS[@]}" --features aliked \
     --out data/aliked/train_draw3.h5 --val-out data/aliked/val_draw3.h5 --num-pairs "$TRAIN_PAIRS" --val-fraction 0.15 \
     --seed 3 --workers 2 >/dev/null
+log "1024-keypoint validation pairs"  # README "Image size"
+[ -f data/kpval/val_k1024.h5 ] || samcli prepare homography --images data/val_photos --features aliked \
+    --out data/kpval/val_k1024.h5 --num-pairs 100 --num-keypoints 1024 --seed 7 --workers 2 >/dev/null
 unset OMP_NUM_THREADS
 for f in data/aliked/train_draw3 data/parallax/train; do
   [ -f "${f}_teacher.h5" ] || { log "teacher labels of $f.h5"; samcli prepare teacher --data "$f.h5" --out "${f}_teacher.h5" >/dev/null; }
