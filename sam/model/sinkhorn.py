@@ -180,6 +180,7 @@ def exp_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: in
     K = kernel(u, v)
     a, b = torch.ones_like(mu), torch.ones_like(nu)
     absorbed = 0
+    loop_iters = iters  # the loop below runs inference's iterations; training's run as _ScalingUpdates
     if K.requires_grad and tol == 0:  # training: the loop's iterates and foldings, a cheaper exact backward
         done = 1
         while done < iters:
@@ -196,8 +197,8 @@ def exp_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: in
                 v = v + b.log().masked_fill(~cols, 0.0)
                 K = kernel(u, v)
                 a, b = torch.ones_like(mu), torch.ones_like(nu)
-        iters = 1  # the loop below is inference's
-    for it in range(1, iters):
+        loop_iters = 1
+    for it in range(1, loop_iters):
         Kb = _matvec(K, b).masked_fill_(~rows, 1.0)
         a = mu / Kb
         Ka = _vecmat(a, K).masked_fill_(~cols, 1.0)
@@ -207,7 +208,7 @@ def exp_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: in
             return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
         if tol > 0 and it % 10 == 9 and (a * _matvec(K, b) - mu).abs().sum(1).max() < tol:
             break  # the reference's stopping rule, at the same iterations
-        if spread > math.exp(SPREAD) and it < iters - 1:
+        if spread > math.exp(SPREAD) and it < loop_iters - 1:
             absorbed += 1
             if absorbed > MAX_ABSORB:
                 return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
