@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Rebuild the SAM-ALIKED training and validation data on a fresh machine (data/ is not in git), one command:
-#   bash tools/make_aliked_data.sh            # ~60 min on 2 cores (ALIKED ~1 s per 640x480 image and core)
+#   bash tools/make_aliked_data.sh            # ~55-60 min on 2 cores (ALIKED ~1 s per 640x480 image and core)
 # Steps whose output exists are skipped, so an interrupted run resumes. What it writes (README "SAM on ALIKED"):
 #   data/train_photos, data/val_photos   links to exactly the photos of each split (split seed 0: 180 / 46 photos),
 #                                  read off quick RootSIFT pair files of the same split (data/split/)
@@ -23,7 +23,7 @@ dpkg -s $PACKAGES >/dev/null 2>&1 || DEBIAN_FRONTEND=noninteractive apt-get inst
 mkdir -p data/aliked data/split data/kpval
 log() { echo "[$(date +%H:%M:%S)] $*"; }
 
-split_photos() {  # RootSIFT is ~50x cheaper than ALIKED: the same split's photos, in 5 minutes
+split_photos() {  # RootSIFT is ~50x cheaper than ALIKED: the same split's photos, in 5-13 minutes (one core)
   [ -f data/split/train_rootsift.h5 ] || samcli prepare homography "${PHOTOS[@]}" --features rootsift \
       --out data/split/train_rootsift.h5 --val-out data/split/val_rootsift.h5 --num-pairs 1000 --val-fraction 0.15 \
       --seed 3 >/dev/null
