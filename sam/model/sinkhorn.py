@@ -92,6 +92,15 @@ def _vecmat(a: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     return torch.bmm(a[:, None, :], K)[:, 0]
 
 
+def _scaling_update(K, b, mu, nu, rows, cols):
+    """One update a = mu / (K b), b = nu / (K^T a), masked rows / columns held at 1 in K b / K^T a.
+    -> (a, b, K b, K^T a)."""
+    Kb = _matvec(K, b).masked_fill_(~rows, 1.0)
+    a = mu / Kb
+    Ka = _vecmat(a, K).masked_fill_(~cols, 1.0)
+    return a, nu / Ka, Kb, Ka
+
+
 def _spread(a, b, Kb, Ka) -> float:
     """How far the scalings have drifted (see SPREAD): a python float, inf/nan where they are not finite."""
     return torch.maximum(b.amax(1) / Kb.amin(1), a.amax(1) / Ka.amin(1)).max().item()
@@ -113,10 +122,7 @@ class _ScalingUpdates(torch.autograd.Function):
         As, Bs, Kbs, Kas = [], [b], [], []
         info["status"] = "done"
         for i in range(steps):
-            Kb = _matvec(K, b).masked_fill_(~rows, 1.0)
-            a = mu / Kb
-            Ka = _vecmat(a, K).masked_fill_(~cols, 1.0)
-            b = nu / Ka
+            a, b, Kb, Ka = _scaling_update(K, b, mu, nu, rows, cols)
             As.append(a), Bs.append(b), Kbs.append(Kb), Kas.append(Ka)
             spread = _spread(a, b, Kb, Ka)
             if not math.isfinite(spread):
@@ -177,10 +183,14 @@ def exp_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: in
     def kernel(u, v):
         return (couplings + u[:, :, None] + v[:, None, :]).clamp_(min=EXP_FLOOR).exp_()
 
+    def fold(u, v, a, b):
+        """The scalings folded into the potentials, K recomputed from the exact couplings, a = b = 1."""
+        u, v = u + a.log().masked_fill(~rows, 0.0), v + b.log().masked_fill(~cols, 0.0)
+        return u, v, kernel(u, v), torch.ones_like(mu), torch.ones_like(nu)
+
     K = kernel(u, v)
     a, b = torch.ones_like(mu), torch.ones_like(nu)
     absorbed = 0
-    loop_iters = iters  # the loop below runs inference's iterations; training's run as _ScalingUpdates
     if K.requires_grad and tol == 0:  # training: the loop's iterates and foldings, a cheaper exact backward
         done = 1
         while done < iters:
@@ -193,29 +203,20 @@ def exp_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: in
                 absorbed += 1
                 if absorbed > MAX_ABSORB:
                     return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
-                u = u + a.log().masked_fill(~rows, 0.0)
-                v = v + b.log().masked_fill(~cols, 0.0)
-                K = kernel(u, v)
-                a, b = torch.ones_like(mu), torch.ones_like(nu)
-        loop_iters = 1
-    for it in range(1, loop_iters):
-        Kb = _matvec(K, b).masked_fill_(~rows, 1.0)
-        a = mu / Kb
-        Ka = _vecmat(a, K).masked_fill_(~cols, 1.0)
-        b = nu / Ka
-        spread = _spread(a, b, Kb, Ka)
-        if not math.isfinite(spread):
-            return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
-        if tol > 0 and it % 10 == 9 and (a * _matvec(K, b) - mu).abs().sum(1).max() < tol:
-            break  # the reference's stopping rule, at the same iterations
-        if spread > math.exp(SPREAD) and it < loop_iters - 1:
-            absorbed += 1
-            if absorbed > MAX_ABSORB:
+                u, v, K, a, b = fold(u, v, a, b)
+    else:
+        for it in range(1, iters):
+            a, b, Kb, Ka = _scaling_update(K, b, mu, nu, rows, cols)
+            spread = _spread(a, b, Kb, Ka)
+            if not math.isfinite(spread):
                 return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
-            u = u + a.log().masked_fill_(~rows, 0.0)
-            v = v + b.log().masked_fill_(~cols, 0.0)
-            K = kernel(u, v)
-            a, b = torch.ones_like(mu), torch.ones_like(nu)
+            if tol > 0 and it % 10 == 9 and (a * _matvec(K, b) - mu).abs().sum(1).max() < tol:
+                break  # the reference's stopping rule, at the same iterations
+            if spread > math.exp(SPREAD) and it < iters - 1:
+                absorbed += 1
+                if absorbed > MAX_ABSORB:
+                    return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
+                u, v, K, a, b = fold(u, v, a, b)
     la, lb = a.log().masked_fill_(~rows, 0.0), b.log().masked_fill_(~cols, 0.0)
     if not (torch.isfinite(la).all() and torch.isfinite(lb).all()):
         return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
