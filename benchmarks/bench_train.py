@@ -90,10 +90,10 @@ def pairs_per_second(conf: dict, steps: int, B: int, K: int, paths: list[str], p
     return [B / sorted(ts)[len(ts) // 2] for ts in times]
 
 
-def print_profile(conf: dict, B: int, K: int, rows: int):
+def print_profile(conf: dict, B: int, K: int, rows: int, padding: float = 0.0):
     from torch.profiler import ProfilerActivity, profile
 
-    step = training_step(conf, B, K, "fast")
+    step = training_step(conf, B, K, "fast", padding)
     step()
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         step()
@@ -132,7 +132,7 @@ def main():
         print(f"| {name} | {n / 1e6:.2f}M | " + " | ".join(f"{v:.2f}" for v in speeds)
               + f" | x{speeds[-1] / speeds[0]:.2f} |", flush=True)
     if a.profile:
-        print_profile(recipes["CPU recipe, ALIKED (configs/cpu_aliked.yaml)"], a.batch_size, a.keypoints, a.profile)
+        print_profile(recipes["CPU recipe, ALIKED (configs/cpu_aliked.yaml)"], a.batch_size, a.keypoints, a.profile, a.padding)
 
 
 if __name__ == "__main__":

@@ -10,11 +10,15 @@
 #   data/aliked/train_draw3.h5    85 % of TRAIN_PAIRS (400) fresh draws (seed 3) of the 180 training photos; the
 #                                 rest of the draws (val_draw3.h5) are of the held-out photos
 #   data/kpval/val_k1024.h5       100 pairs of the held-out photos at 1024 keypoints (README "Image size")
+#   data/aliked/train_draw<S>.h5  optional more draws, EXTRA_PAIRS (1300) pairs of the training photos per seed S
+#                                 in EXTRA_SEEDS (e.g. EXTRA_SEEDS="4 5"; 22 min per 1300 pairs on 2 cores, + 4 min teacher)
 #   *_teacher.h5                  the training files with pretrained LightGlue-ALIKED's labels (samcli prepare teacher)
 # Photos: Debian's wallpaper packages (README "Training images" and "SAM on ALIKED" list them; installed if missing).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 TRAIN_PAIRS=${TRAIN_PAIRS:-400}
+EXTRA_SEEDS=${EXTRA_SEEDS:-}
+EXTRA_PAIRS=${EXTRA_PAIRS:-1300}
 PHOTOS=(--images /usr/share/wallpapers --images /usr/share/backgrounds --images /usr/share/desktop-base)
 PACKAGES="plasma-workspace-wallpapers mate-backgrounds gnome-backgrounds ukui-wallpapers desktop-base lomiri-wallpapers
   lomiri-wallpapers-16.04 lomiri-wallpapers-20.04 sway-backgrounds"
@@ -59,8 +63,15 @@ log "fresh training pairs"
 log "1024-keypoint validation pairs"  # README "Image size"
 [ -f data/kpval/val_k1024.h5 ] || samcli prepare homography --images data/val_photos --features aliked \
     --out data/kpval/val_k1024.h5 --num-pairs 100 --num-keypoints 1024 --seed 7 --workers 2 >/dev/null
+EXTRA=()
+for s in $EXTRA_SEEDS; do  # all pairs of the training photos: no validation part
+  log "more training pairs, seed $s"
+  [ -f "data/aliked/train_draw$s.h5" ] || samcli prepare homography --images data/train_photos --features aliked \
+      --out "data/aliked/train_draw$s.h5" --num-pairs "$EXTRA_PAIRS" --seed "$s" --workers 2 >/dev/null
+  EXTRA+=("data/aliked/train_draw$s")
+done
 unset OMP_NUM_THREADS
-for f in data/aliked/train_draw3 data/parallax/train; do
+for f in data/aliked/train_draw3 "${EXTRA[@]}" data/parallax/train; do
   [ -f "${f}_teacher.h5" ] || { log "teacher labels of $f.h5"; samcli prepare teacher --data "$f.h5" --out "${f}_teacher.h5" >/dev/null; }
 done
 log "done"
