@@ -101,9 +101,13 @@ def _scaling_update(K, b, mu, nu, rows, cols):
     return a, nu / Ka, Kb, Ka
 
 
-def _spread(a, b, Kb, Ka) -> float:
-    """How far the scalings have drifted (see SPREAD): a python float, inf/nan where they are not finite."""
-    return torch.maximum(b.amax(1) / Kb.amin(1), a.amax(1) / Ka.amin(1)).max().item()
+def _spread_status(a, b, Kb, Ka, last: bool) -> str | None:
+    """After an update: "nonfinite" where the scalings are not finite, "fold" where they have drifted so far (see
+    SPREAD) that they must be folded into K before another update (never after the `last` one), else None."""
+    spread = torch.maximum(b.amax(1) / Kb.amin(1), a.amax(1) / Ka.amin(1)).max().item()
+    if not math.isfinite(spread):
+        return "nonfinite"
+    return "fold" if spread > math.exp(SPREAD) and not last else None
 
 
 class _ScalingUpdates(torch.autograd.Function):
@@ -124,12 +128,9 @@ class _ScalingUpdates(torch.autograd.Function):
         for i in range(steps):
             a, b, Kb, Ka = _scaling_update(K, b, mu, nu, rows, cols)
             As.append(a), Bs.append(b), Kbs.append(Kb), Kas.append(Ka)
-            spread = _spread(a, b, Kb, Ka)
-            if not math.isfinite(spread):
-                info["status"] = "nonfinite"
-                break
-            if spread > math.exp(SPREAD) and i < steps - 1:
-                info["status"] = "fold"
+            status = _spread_status(a, b, Kb, Ka, last=i == steps - 1)
+            if status:
+                info["status"] = status
                 break
         info["steps"] = len(As)
         ctx.save_for_backward(K, torch.stack(As), torch.stack(Bs), torch.stack(Kbs), torch.stack(Kas), rows, cols)
@@ -207,12 +208,12 @@ def exp_optimal_transport(scores: torch.Tensor, dustbin: torch.Tensor, iters: in
     else:
         for it in range(1, iters):
             a, b, Kb, Ka = _scaling_update(K, b, mu, nu, rows, cols)
-            spread = _spread(a, b, Kb, Ka)
-            if not math.isfinite(spread):
+            status = _spread_status(a, b, Kb, Ka, last=it == iters - 1)
+            if status == "nonfinite":
                 return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
             if tol > 0 and it % 10 == 9 and (a * _matvec(K, b) - mu).abs().sum(1).max() < tol:
                 break  # the reference's stopping rule, at the same iterations
-            if spread > math.exp(SPREAD) and it < iters - 1:
+            if status == "fold":
                 absorbed += 1
                 if absorbed > MAX_ABSORB:
                     return log_optimal_transport(scores, dustbin, iters, mask0, mask1, tol)
