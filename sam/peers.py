@@ -55,9 +55,23 @@ def load_lightglue(name: str = "lightglue", adaptive: bool = True, filter_thresh
     return model.to(device).eval()
 
 
+def require_inside_image(kpts: torch.Tensor, size: torch.Tensor) -> None:
+    """LightGlue normalises keypoints by the image size and refuses any outside it (kornia raises deep inside its
+    forward): one clear ValueError first. kpts [1, M, 2] pixels, size [1, 2] (W, H)."""
+    if kpts.numel() == 0:
+        return
+    lo, hi = kpts.amin((0, 1)), kpts.amax((0, 1))
+    W, H = (float(v) for v in size.reshape(-1)[:2])
+    if lo.min() < 0 or hi[0] > W or hi[1] > H:
+        raise ValueError(f"keypoints outside their image (x {lo[0]:.0f}..{hi[0]:.0f}, y {lo[1]:.0f}..{hi[1]:.0f} "
+                         f"in a {W:.0f} x {H:.0f} image): LightGlue needs keypoints inside the image")
+
+
 def _pair_input(image: dict, b: int, keep: torch.Tensor) -> dict:
-    return {"keypoints": image["keypoints"][b:b + 1, keep].float(), "descriptors": image["descriptors"][b:b + 1, keep].float(),
-            "image_size": image["image_size"][b:b + 1].float()}
+    out = {"keypoints": image["keypoints"][b:b + 1, keep].float(), "descriptors": image["descriptors"][b:b + 1, keep].float(),
+           "image_size": image["image_size"][b:b + 1].float()}
+    require_inside_image(out["keypoints"], out["image_size"])
+    return out
 
 
 def _valid(image: dict, b: int) -> torch.Tensor:
@@ -108,6 +122,8 @@ class LightGlueTeacher:
         """Keypoints [M, 2] pixels, descriptors [M, D], image sizes (W, H) -> log P [M+1, N+1] float32."""
         self._captured = None
         as_t = lambda x: torch.as_tensor(x, dtype=torch.float32)[None]  # noqa: E731
+        require_inside_image(as_t(kpts0), as_t(size0))
+        require_inside_image(as_t(kpts1), as_t(size1))
         self.model({"image0": {"keypoints": as_t(kpts0), "descriptors": as_t(desc0), "image_size": as_t(size0)},
                     "image1": {"keypoints": as_t(kpts1), "descriptors": as_t(desc1), "image_size": as_t(size1)}})
         if self._captured is None:

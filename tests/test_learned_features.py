@@ -102,6 +102,20 @@ def test_peer_refuses_weights_and_wrong_descriptor_size():
         Matcher(matcher="xfeat-lighterglue", features="rootsift")
 
 
+def test_lightglue_refuses_keypoints_outside_the_image_in_one_line():
+    """kornia's LightGlue raises deep in its forward on such keypoints (a foreign pair file): a ValueError first,
+    which the CLI prints as one line."""
+    import torch
+
+    matcher = build_matcher("lightglue")
+    image = lambda k: {"keypoints": k, "descriptors": torch.randn(1, len(k[0]), 128),  # noqa: E731
+                       "image_size": torch.tensor([[640.0, 480.0]])}
+    inside = torch.tensor([[[10.0, 20.0], [600.0, 470.0], [320.0, 240.0]]])
+    assert matcher({"image0": image(inside), "image1": image(inside)})["matches0"].shape == (1, 3)
+    with pytest.raises(ValueError, match=r"keypoints outside their image \(x 110\.\.700, .* 640 x 480"):
+        matcher({"image0": image(inside), "image1": image(inside + torch.tensor([100.0, 0.0]))})
+
+
 def test_missing_wheel_is_one_line_naming_the_package(monkeypatch):
     from sam.features import wheels
 

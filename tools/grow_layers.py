@@ -1,10 +1,12 @@
-"""Deepen a trained SAM without changing what it does: append layers whose residual branches start at zero
-(the `nn_init` start of a layer, an identity map), so the grown model gives the trained model's assignment
-exactly and training can put the new layers' capacity to use from there.
+"""Grow a trained SAM. Deepen it without changing what it does: append layers whose residual branches start at
+zero (the `nn_init` start of a layer, an identity map), so the grown model gives the trained model's assignment
+exactly and training can put the new layers' capacity to use from there. With --rotary, add the rotary encoding
+of relative positions (`model.rotary`, W_r drawn as in a new model: the start is no longer exact).
 
     python tools/grow_layers.py weights/sam_aliked.safetensors --n-layers 8 --out runs/grow/init.safetensors
     samcli train --config configs/cpu_aliked_parallax.yaml --set model.n_layers=8 \
         --set train.init_weights=runs/grow/init.safetensors ...
+    python tools/grow_layers.py weights/sam_aliked.safetensors --rotary --out runs/rotary/init.safetensors
 """
 from __future__ import annotations
 
@@ -16,14 +18,16 @@ from sam.io.weights import save_weights
 from sam.model import SAM, load_sam
 
 
-def grow(model: SAM, n_layers: int) -> SAM:
+def grow(model: SAM, n_layers: int, rotary: bool = False) -> SAM:
     """A model of `n_layers` >= model's whose first layers and every other tensor are `model`'s; the appended
-    layers are nn_init layers (zero last linear of each message MLP: x -> x for image and group tokens)."""
+    layers are nn_init layers (zero last linear of each message MLP: x -> x for image and group tokens).
+    rotary: the model with the rotary encoding added (a new W_r; a model that has one keeps it)."""
     old = model.conf["n_layers"]
     if n_layers < old:
         raise ValueError(f"--n-layers {n_layers} is fewer than the model's {old}")
     torch.manual_seed(0)
-    grown = SAM({**model.conf, "n_layers": n_layers, "nn_init": True}).eval()
+    rotary = rotary or model.conf["rotary"]
+    grown = SAM({**model.conf, "n_layers": n_layers, "nn_init": True, "rotary": rotary}).eval()
     state = grown.state_dict()
     for k, v in model.state_dict().items():
         state[k] = v
@@ -35,15 +39,17 @@ def grow(model: SAM, n_layers: int) -> SAM:
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("weights")
-    ap.add_argument("--n-layers", type=int, required=True)
+    ap.add_argument("--n-layers", type=int, help="layers of the grown model (default: the model's)")
+    ap.add_argument("--rotary", action="store_true", help="add the rotary encoding of relative positions")
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
     model, meta = load_sam(a.weights, "cpu", inference_dtype="float32")
-    grown = grow(model, a.n_layers)
+    n_layers = a.n_layers or model.conf["n_layers"]
+    grown = grow(model, n_layers, a.rotary)
     extra = {k: v for k, v in meta.items() if k not in ("format", "config")}
-    extra["grown_from"] = {"weights": a.weights, "n_layers": model.conf["n_layers"]}
+    extra["grown_from"] = {"weights": a.weights, "n_layers": model.conf["n_layers"], "rotary": model.conf["rotary"]}
     save_weights(grown, a.out, extra)
-    print(f"{a.out}: {model.conf['n_layers']} -> {a.n_layers} layers")
+    print(f"{a.out}: {model.conf['n_layers']} -> {n_layers} layers, rotary {model.conf['rotary']} -> {grown.conf['rotary']}")
 
 
 if __name__ == "__main__":

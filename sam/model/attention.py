@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .encoding import mlp
+from .encoding import apply_rotary, mlp
 from .sinkhorn import EXP_FLOOR
 
 
@@ -148,8 +148,11 @@ def fast_cross_attention(q0, k0, v0, q1, k1, v1, mask0=None, mask1=None):
     return flash_cross_attention(q0, k0, v0, q1, k1, v1, mask0, mask1)
 
 
-def self_attention(q, k, v, mask=None):
-    """Scaled dot-product self-attention with padded keys masked. [B, H, N, D] -> [B, H, N, D]."""
+def self_attention(q, k, v, mask=None, rope=None):
+    """Scaled dot-product self-attention with padded keys masked. [B, H, N, D] -> [B, H, N, D]. With `rope`
+    ((cos, sin) [B, 1, N, D], sam.model.encoding.RotaryPositions) queries and keys are rotated first."""
+    if rope is not None:
+        q, k = apply_rotary(q, rope), apply_rotary(k, rope)
     attn_mask = mask[:, None, None, :] if mask is not None else None
     return F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask)
 
@@ -202,7 +205,7 @@ class MultiLevelAttentionLayer(nn.Module):
             h = mlp[i](h)
         return x + h
 
-    def _forward_fast(self, x0, x1, mask0=None, mask1=None):
+    def _forward_fast(self, x0, x1, mask0=None, mask1=None, rope0=None, rope1=None):
         M = x0.shape[1]
         if x0.shape[0] == x1.shape[0]:  # one projection GEMM for both images
             q, k, v = self._qkv(torch.cat([x0, x1], 1))
@@ -211,23 +214,25 @@ class MultiLevelAttentionLayer(nn.Module):
         else:
             q0, k0, v0 = self._qkv(x0)
             q1, k1, v1 = self._qkv(x1)
-        sa0 = merge_heads(self_attention(q0, k0, v0, mask0))
-        sa1 = merge_heads(self_attention(q1, k1, v1, mask1))
+        sa0 = merge_heads(self_attention(q0, k0, v0, mask0, rope0))
+        sa1 = merge_heads(self_attention(q1, k1, v1, mask1, rope1))
         ca0, ca1 = fast_cross_attention(q0, k0, v0, q1, k1, v1, mask0, mask1)
         ca0, ca1 = merge_heads(ca0), merge_heads(ca1)
         mlp0, mlp1 = self.mlps
         return self._mlp_fast(mlp0, x0, sa0, ca0), self._mlp_fast(mlp1, x1, sa1, ca1)
 
-    def forward(self, x0, x1, mask0=None, mask1=None, fast: bool = False, flash_cross: bool = False):
+    def forward(self, x0, x1, mask0=None, mask1=None, fast: bool = False, flash_cross: bool = False,
+                rope0=None, rope1=None):
         """x0 [B, M', C], x1 [B, N', C] (image + group tokens); masks [B, M'], [B, N'] -> updated x0, x1.
+        rope0 / rope1: rotary (cos, sin) of each image's tokens for self-attention (None: no rotary encoding).
         fast=True: the inference path (call it only without autograd). flash_cross: the reference layer with
         `flash_cross_attention` instead of `shared_cross_attention` (training's default)."""
         if fast:
-            return self._forward_fast(x0, x1, mask0, mask1)
+            return self._forward_fast(x0, x1, mask0, mask1, rope0, rope1)
         q0, k0, v0 = self._qkv(x0)
         q1, k1, v1 = self._qkv(x1)
-        sa0 = merge_heads(self_attention(q0, k0, v0, mask0))
-        sa1 = merge_heads(self_attention(q1, k1, v1, mask1))
+        sa0 = merge_heads(self_attention(q0, k0, v0, mask0, rope0))
+        sa1 = merge_heads(self_attention(q1, k1, v1, mask1, rope1))
         cross_attention = flash_cross_attention if flash_cross else shared_cross_attention
         ca0, ca1 = cross_attention(q0, k0, v0, q1, k1, v1, mask0, mask1)
         ca0, ca1 = merge_heads(ca0), merge_heads(ca1)

@@ -1,4 +1,5 @@
-"""Keypoint normalisation and the wave position encoder (ParaFormer / Wave-MLP style, DESIGN.md 1-2)."""
+"""Keypoint normalisation, the wave position encoder (ParaFormer / Wave-MLP style, DESIGN.md 1-2) and the optional
+rotary encoding of relative positions in self-attention (LightGlue's; not in the paper, `model.rotary`)."""
 from __future__ import annotations
 
 import torch
@@ -74,3 +75,32 @@ class WavePositionEncoder(nn.Module):
         for layer in self.phase:
             theta = layer(theta, mask) if isinstance(layer, _PointBatchNorm) else layer(theta)
         return desc + self.merge(torch.cat([amp * torch.cos(theta), amp * torch.sin(theta)], -1))
+
+
+class RotaryPositions(nn.Module):
+    """LightGlue's learnable Fourier rotary encoding: per keypoint the angles phi = W_r p (W_r [D/2, 2], learnt),
+    applied to queries and keys of self-attention so that q_i . k_j depends on p_i - p_j, the relative position
+    within the image, which the absolute wave encoding can only express through the descriptors it modulates."""
+
+    def __init__(self, head_dim: int, init_std: float):
+        super().__init__()
+        if head_dim % 2:
+            raise ValueError(f"rotary encoding needs an even head dimension, not {head_dim}")
+        self.Wr = nn.Linear(2, head_dim // 2, bias=False)
+        nn.init.normal_(self.Wr.weight, std=init_std)
+
+    def forward(self, kpts_norm: torch.Tensor, extra_tokens: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """kpts_norm [B, M, 2] -> (cos, sin) [B, 1, M + extra_tokens, D], each angle repeated for its pair of
+        channels; the extra (group) tokens get angle 0 (no rotation: they have no position)."""
+        phi = self.Wr(kpts_norm)
+        phi = torch.cat([phi, phi.new_zeros(phi.shape[0], extra_tokens, phi.shape[2])], 1)
+        phi = phi.repeat_interleave(2, dim=-1)[:, None]
+        return phi.cos(), phi.sin()
+
+
+def apply_rotary(t: torch.Tensor, rope: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+    """Rotate each channel pair (t_2i, t_2i+1) of t [B, H, N, D] by its angle: rope = (cos, sin) [B, 1, N, D]."""
+    cos, sin = (r.to(t.dtype) for r in rope)
+    pairs = t.unflatten(-1, (-1, 2))
+    rotated_half = torch.stack([-pairs[..., 1], pairs[..., 0]], -1).flatten(-2)
+    return t * cos + rotated_half * sin

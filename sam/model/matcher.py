@@ -12,7 +12,7 @@ from torch import nn
 
 from ..precision import DTYPES, autocast_dtype
 from .attention import MultiLevelAttentionLayer
-from .encoding import WavePositionEncoder, normalize_keypoints
+from .encoding import RotaryPositions, WavePositionEncoder, normalize_keypoints
 from .grouping import GroupTokenSelection, TokenGrouping
 from .losses import group_loss, match_loss
 from .score import multi_level_scores
@@ -37,6 +37,9 @@ default_conf = {
     "train_sinkhorn_mode": "exp",  # training: exp (exp-domain iterations, the reference's gradients) | log (reference)
     "train_cross_attention": "flash",  # training: flash (two fused calls, the reference's gradients) | shared (reference)
     "keypoint_norm": 0.7,
+    "rotary": False,             # + LightGlue's rotary encoding of relative positions in self-attention (not in the
+                                 # paper; README "Relative positions")
+    "rotary_init_std": 1.4,      # W_r ~ N(0, std): LightGlue's N(0, 1) on its [-1, 1] coordinates, 1 / (2 * 0.7) larger here
     # ablation switches (paper Tables 3-5)
     "group_token": "selection",  # selection | random | learnable
     "pre_attention": True,
@@ -122,6 +125,8 @@ class SAM(nn.Module):
         self.dustbin = nn.Parameter(torch.tensor(float(conf["dustbin_init"])))
         if conf["nn_init"]:
             self._init_as_nearest_neighbour()
+        # drawn last, so that every other tensor is what the same seed gives without it (a clean comparison)
+        self.rotary = RotaryPositions(C // H, conf["rotary_init_std"]) if conf["rotary"] else None
 
     def _init_as_nearest_neighbour(self):
         """Residual branches start at zero and projections orthogonal, so S^f starts as the descriptor
@@ -149,7 +154,11 @@ class SAM(nn.Module):
         mask = image.get("mask")
         kn = normalize_keypoints(kpts, size, self.conf["keypoint_norm"])
         f = self.posenc(self.input_proj(desc.to(kpts)), kn, scores, mask)
-        return f, mask
+        rope = None
+        if self.rotary is not None:
+            with torch.autocast(kpts.device.type, enabled=False):  # angles of several radians: fp32, not bf16
+                rope = self.rotary(kn.float(), self.conf["num_groups"])
+        return f, mask, rope
 
     @staticmethod
     def _token_mask(mask, B, k, device):
@@ -194,8 +203,8 @@ class SAM(nn.Module):
 
     def _network(self, data: dict, fast: bool):
         """Everything before optimal transport: scores [B, M, N] and the group outputs."""
-        f0, mask0 = self._encode(data["image0"])
-        f1, mask1 = self._encode(data["image1"])
+        f0, mask0, rope0 = self._encode(data["image0"])
+        f1, mask1, rope1 = self._encode(data["image1"])
         B, M, _ = f0.shape
         N = f1.shape[1]
         k = self.conf["num_groups"]
@@ -205,7 +214,7 @@ class SAM(nn.Module):
         tmask0, tmask1 = self._token_mask(mask0, B, k, f0.device), self._token_mask(mask1, B, k, f1.device)
         flash_cross = torch.is_grad_enabled() and self.conf["train_cross_attention"] == "flash"
         for layer in self.layers:
-            x0, x1 = layer(x0, x1, tmask0, tmask1, fast=fast, flash_cross=flash_cross)
+            x0, x1 = layer(x0, x1, tmask0, tmask1, fast=fast, flash_cross=flash_cross, rope0=rope0, rope1=rope1)
         f0, g0 = x0[:, :M], x0[:, M:]
         f1, g1 = x1[:, :N], x1[:, N:]
         g0, probs0, logp0, _ = self.grouping(f0, g0, mask0)

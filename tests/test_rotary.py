@@ -1,0 +1,83 @@
+"""`model.rotary`: LightGlue's rotary encoding of relative positions in self-attention (README "Relative positions").
+Its attention depends on position differences only, group tokens are not rotated, the fast inference path equals
+the reference, training's gradients reach W_r, and tools/grow_layers.py --rotary adds it to trained weights."""
+import copy
+import sys
+from pathlib import Path
+
+import torch
+
+from conftest import padded_batch
+from test_fast_paths import assert_same_output, reference_of, structured_model
+
+from sam import SAM
+from sam.model.encoding import RotaryPositions, apply_rotary
+
+
+def _rotated_dots(rope_module, q, k, pts):
+    rope = rope_module(pts, extra_tokens=0)
+    return apply_rotary(q, rope) @ apply_rotary(k, rope).transpose(-1, -2)
+
+
+def test_rotary_attention_depends_only_on_relative_positions():
+    torch.manual_seed(0)
+    rope = RotaryPositions(head_dim=16, init_std=3.0)
+    q, k = torch.randn(1, 2, 30, 16), torch.randn(1, 2, 30, 16)
+    pts = torch.rand(1, 30, 2) * 2 - 1
+    dots = _rotated_dots(rope, q, k, pts)
+    shifted = _rotated_dots(rope, q, k, pts + torch.tensor([0.37, -0.81]))
+    assert torch.allclose(dots, shifted, atol=1e-4)
+    # not a no-op: other relative positions give other attention logits; rotation keeps norms
+    scrambled = _rotated_dots(rope, q, k, pts[:, torch.randperm(30)])
+    assert (dots - scrambled).abs().max() > 0.1
+    assert torch.allclose(apply_rotary(q, rope(pts, 0)).norm(dim=-1), q.norm(dim=-1), atol=1e-5)
+
+
+def test_group_tokens_are_not_rotated():
+    torch.manual_seed(1)
+    rope = RotaryPositions(head_dim=8, init_std=2.0)
+    cos, sin = rope(torch.rand(3, 10, 2), extra_tokens=2)
+    assert cos.shape == sin.shape == (3, 1, 12, 8)
+    assert torch.equal(cos[:, :, 10:], torch.ones_like(cos[:, :, 10:]))
+    assert torch.equal(sin[:, :, 10:], torch.zeros_like(sin[:, :, 10:]))
+    assert sin[:, :, :10].abs().max() > 0.1
+
+
+def test_rotary_model_fast_path_equals_reference(pair_factory):
+    model = structured_model(rotary=True, rotary_init_std=3.0)
+    ref = reference_of(model)
+    pairs = [pair_factory(M=m, N=n, dim=32, seed=s, outliers=0.3)[0] for s, (m, n) in enumerate([(60, 54), (41, 50)])]
+    batch = padded_batch(pairs)
+    with torch.inference_mode():
+        fast_out, ref_out = model(batch), ref(batch)
+    assert (ref_out["matches0"] >= 0).sum() > 30
+    sizes = [(p["image0"]["keypoints"].shape[1], p["image1"]["keypoints"].shape[1]) for p in pairs]
+    assert_same_output(fast_out, ref_out, sizes)
+    # the switch changes the model: the same weights without the rotation give another assignment
+    plain = copy.deepcopy(model)
+    plain.rotary = None
+    with torch.inference_mode():
+        diff = (plain(batch)["log_assignment"] - fast_out["log_assignment"]).abs().max()
+    assert diff > 1e-3
+
+
+def test_training_gradients_reach_wr(pair_factory):
+    model = structured_model(rotary=True, rotary_init_std=3.0).train()
+    data, gt0, gt1 = pair_factory(B=2, M=30, N=30, dim=32, seed=3)
+    out = model(data)
+    model.loss(out, {"gt_matches0": gt0, "gt_matches1": gt1})["total"].mean().backward()
+    assert model.rotary.Wr.weight.grad is not None and model.rotary.Wr.weight.grad.abs().sum() > 0
+
+
+def test_grow_rotary_adds_wr_and_keeps_every_other_tensor(tmp_path):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    from grow_layers import grow
+
+    torch.manual_seed(0)
+    model = SAM(input_dim=32, descriptor_dim=64, n_layers=2, num_heads=4).eval()
+    grown = grow(model, 2, rotary=True)
+    assert grown.conf["rotary"] is True and model.conf["rotary"] is False
+    a, b = model.state_dict(), grown.state_dict()
+    assert set(b) - set(a) == {"rotary.Wr.weight"}
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert grow(grown, 3).conf["rotary"] is True  # a rotary model keeps it when deepened

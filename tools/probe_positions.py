@@ -1,0 +1,108 @@
+"""How much a matcher depends on keypoint positions and on in-plane rotation (README "Relative positions").
+
+    python tools/probe_positions.py positions data/kpval/val_k1024.h5 --weights weights/sam_aliked.safetensors
+    python tools/probe_positions.py positions data/kpval/val_k1024.h5 --matcher lightglue
+    python tools/probe_positions.py rotation data/kpval/val_k1024.h5 LG=lg.json SAM=sam.json NN=nn.json
+
+`positions`: a matcher (`samcli eval homography --matcher`) on the file's pairs with the keypoint positions as stored, scrambled (each image's positions
+permuted among its keypoints, descriptors kept) and all at the image centre; recall / precision of the stored
+ground-truth matches (exact indices, so no position enters the scoring). A model that uses geometric context
+loses matches when its positions are wrong.
+`rotation`: recall and precision at 3 px of `samcli eval homography` reports, binned by the in-plane rotation of
+each pair's homography (the rotation part of its linearisation at the origin).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+
+import h5py
+import numpy as np
+import torch
+
+from sam.data.pairs import PairDataset, collate, to_model_input
+from sam.eval.baselines import build_matcher
+
+ROTATION_BINS = ((0, 10), (10, 20), (20, 35), (35, 180))
+
+
+def _positions(image: dict, mode: str, gen: torch.Generator) -> torch.Tensor:
+    k = image["keypoints"]
+    if mode == "scrambled":
+        return k[:, torch.randperm(k.shape[1], generator=gen)]
+    if mode == "centre":
+        return torch.zeros_like(k) + image["image_size"][:, None, :].to(k) / 2
+    return k
+
+
+def position_probe(matcher, pairs: str, batch_size: int = 8) -> dict:
+    """{mode: {"recall", "precision", "matches"}} for mode in stored / scrambled / centre; matcher(data) ->
+    {"matches0" [B, M]} on SAM's input layout (sam.eval.baselines.build_matcher)."""
+    ds = PairDataset(pairs)
+    out = {}
+    for mode in ("stored", "scrambled", "centre"):
+        gen = torch.Generator().manual_seed(0)
+        found = gt = pred = 0
+        for s in range(0, len(ds), batch_size):
+            batch = collate([ds[i] for i in range(s, min(s + batch_size, len(ds)))])
+            data = to_model_input(batch, mask_padding=True)
+            for i in (0, 1):
+                data[f"image{i}"]["keypoints"] = _positions(data[f"image{i}"], mode, gen)
+            with torch.inference_mode():
+                m0 = matcher(data)["matches0"]
+            real, gt0 = batch["scores0"] > 0, batch["gt_matches0"]
+            gt += int(((gt0 >= 0) & real).sum())
+            pred += int(((m0 >= 0) & real).sum())
+            found += int(((m0 >= 0) & (m0 == gt0) & real).sum())
+        out[mode] = {"recall": 100 * found / max(gt, 1), "precision": 100 * found / max(pred, 1), "matches": pred}
+    return out
+
+
+def in_plane_rotation(H: np.ndarray) -> float:
+    """|rotation| in degrees of the similarity closest to H's linear part."""
+    A = H[:2, :2] / H[2, 2]
+    return abs(float(np.degrees(np.arctan2(A[1, 0] - A[0, 1], A[0, 0] + A[1, 1]))))
+
+
+def rotation_table(pairs: str, reports: dict[str, str]) -> list[dict]:
+    """Per rotation bin: pairs, and per report recall / precision (sums over the bin's pairs, %)."""
+    with h5py.File(pairs, "r") as f:
+        rot = {k: in_plane_rotation(np.asarray(f["pairs"][k]["H_0to1"])) for k in f["pairs"]}
+    per_pair = {name: json.load(open(path))["per_pair"] for name, path in reports.items()}
+    rows = []
+    for lo, hi in ROTATION_BINS:
+        row = {"bin": f"{lo}-{hi}°"}
+        for name, pp in per_pair.items():
+            sel = [p for p in pp if lo <= rot[p["pair"]] < hi]
+            row["pairs"] = len(sel)
+            row[name] = (100 * sum(p["n_found"] for p in sel) / max(1, sum(p["n_gt"] for p in sel)),
+                         100 * sum(p["n_correct"] for p in sel) / max(1, sum(p["n_pred"] for p in sel)))
+        rows.append(row)
+    return rows
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="probe", required=True)
+    p = sub.add_parser("positions")
+    p.add_argument("pairs")
+    p.add_argument("--matcher", default="sam")
+    p.add_argument("--weights")
+    r = sub.add_parser("rotation")
+    r.add_argument("pairs")
+    r.add_argument("reports", nargs="+", help="NAME=report.json")
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    if a.probe == "positions":
+        for mode, v in position_probe(build_matcher(a.matcher, weights=a.weights), a.pairs).items():
+            print(f"{mode:10s} recall {v['recall']:.1f}  precision {v['precision']:.1f}  matches {v['matches']}")
+        return
+    reports = dict(x.split("=", 1) for x in a.reports)
+    print("| in-plane rotation | pairs | " + " | ".join(f"{n} R / P" for n in reports) + " |")
+    print("|---" * (2 + len(reports)) + "|")
+    for row in rotation_table(a.pairs, reports):
+        print(f"| {row['bin']} | {row['pairs']} | " + " | ".join(f"{row[n][0]:.0f} / {row[n][1]:.0f}" for n in reports) + " |")
+
+
+if __name__ == "__main__":
+    main()
