@@ -244,3 +244,23 @@ def test_ddp_two_gloo_processes(tiny_pairs, tmp_path):
     assert len(ranks[0]["samples"]) == 3 * 2 and s0.isdisjoint(s1)
     assert ranks[0]["weights_sha256"] == ranks[1]["weights_sha256"]
     assert (out / "model.safetensors").is_file()
+
+
+def test_resume_takes_the_recipe_from_the_checkpoint_and_threads_from_the_command(tiny_pairs, tmp_path):
+    """--resume continues the recorded recipe (an lr given now is ignored) but runs with the command's
+    train.num_threads: a property of the machine, e.g. both cores once a run beside it has finished."""
+    import yaml
+
+    train, _ = tiny_pairs
+    run = tmp_path / "run"
+    threads = torch.get_num_threads()  # the in-process runs set it: restored for the tests after this one
+    base = ["train", "--config", str(TINY), "--data", str(train), "--out", str(run), "--quiet"]
+    assert CliRunner().invoke(app, base + ["--max-steps", "2", "--set", "train.num_threads=1"]).exit_code == 0
+    lr = yaml.safe_load((run / "config.yaml").read_text())["train"]["lr"]
+    r = CliRunner().invoke(app, base + ["--max-steps", "3", "--resume", "--set", "train.num_threads=2",
+                                        "--set", f"train.lr={lr * 10}"])
+    assert r.exit_code == 0, r.output
+    cfg = yaml.safe_load((run / "config.yaml").read_text())["train"]
+    assert cfg["num_threads"] == 2 and cfg["lr"] == lr
+    assert load_checkpoint(run / "checkpoint_last.safetensors")["step"] == 3
+    torch.set_num_threads(threads)

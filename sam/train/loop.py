@@ -165,6 +165,11 @@ def plot_curves(metrics: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+# Resuming takes the recipe from the checkpoint and these from the command: they describe the machine it runs on
+# (e.g. both cores once a run beside it has finished), not the training.
+RESUME_MACHINE_KEYS = ("num_threads", "device")
+
+
 def initial_weights(path, model) -> dict:
     """The state dict of `train.init_weights` (SAM safetensors or a training checkpoint), checked against
     `model`'s tensor names and shapes so that a mismatch is one clear error, not torch's list."""
@@ -193,8 +198,10 @@ class Trainer:
                 raise FileNotFoundError(f"nothing to resume: {last} does not exist")
             ckpt = load_checkpoint(last)
             max_steps = cfg["train"].get("max_steps")
+            machine = {k: cfg["train"][k] for k in RESUME_MACHINE_KEYS}
             cfg = ckpt["config"]
             cfg["train"]["max_steps"] = max_steps if max_steps is not None else cfg["train"]["max_steps"]
+            cfg["train"].update(machine)
             self.start_step, self.best_f1 = int(ckpt["step"]), float(ckpt["best_f1"])
         elif last.is_file() and not overwrite:
             raise FileExistsError(f"{self.out} already holds a run: pass --resume to continue it or --overwrite")
