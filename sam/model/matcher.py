@@ -54,6 +54,9 @@ default_conf = {
     "beta_init": 1.0,            # group-score weight
     "dustbin_init": 1.0,
     "nn_init": False,            # start at NN: orthogonal projections, zero residual branches
+    "qk_init_gain": 0.0,         # > 0: Q and K of every layer start as one orthogonal matrix x gain, so attention starts
+                                 # as soft retrieval by descriptor similarity (logits ~ gain^2 cos / (H sqrt(d)));
+                                 # 0: torch's init, whose logits on unit-norm descriptors are ~0.02: uniform attention
     "lambda_group": 1.0,         # weight of Loss_g
 }
 
@@ -125,6 +128,8 @@ class SAM(nn.Module):
         self.dustbin = nn.Parameter(torch.tensor(float(conf["dustbin_init"])))
         if conf["nn_init"]:
             self._init_as_nearest_neighbour()
+        if conf["qk_init_gain"]:
+            self._init_attention_as_retrieval(conf["qk_init_gain"])
         # drawn last, so that every other tensor is what the same seed gives without it (a clean comparison)
         self.rotary = RotaryPositions(C // H, conf["rotary_init_std"]) if conf["rotary"] else None
 
@@ -138,6 +143,18 @@ class SAM(nn.Module):
         for lin in last_layers:
             nn.init.zeros_(lin.weight)
             nn.init.zeros_(lin.bias)
+
+    def _init_attention_as_retrieval(self, gain: float):
+        """Q = K = gain * (one orthogonal matrix) per layer: q_i . k_j is gain^2 times the descriptors' dot product
+        per head, so self- and cross-attention start peaked on similar descriptors instead of uniform (README
+        "Attention that attends")."""
+        C = self.conf["descriptor_dim"]
+        with torch.no_grad():
+            for layer in self.layers:
+                w = nn.init.orthogonal_(torch.empty(C, C)) * gain
+                layer.qkv.weight[:C] = w
+                layer.qkv.weight[C:2 * C] = w
+                layer.qkv.bias[:2 * C] = 0.0
 
     # ---------------------------------------------------------------- helpers
     def _encode(self, image: dict):

@@ -1,8 +1,10 @@
-"""How much a matcher depends on keypoint positions and on in-plane rotation (README "Relative positions").
+"""How much a matcher uses context: keypoint positions, in-plane rotation, SAM's attention (README "Attention that
+attends").
 
-    python tools/probe_positions.py positions data/kpval/val_k1024.h5 --weights weights/sam_aliked.safetensors
-    python tools/probe_positions.py positions data/kpval/val_k1024.h5 --matcher lightglue
-    python tools/probe_positions.py rotation data/kpval/val_k1024.h5 LG=lg.json SAM=sam.json NN=nn.json
+    python tools/probe_context.py positions data/kpval/val_k1024.h5 --weights weights/sam_aliked.safetensors
+    python tools/probe_context.py positions data/kpval/val_k1024.h5 --matcher lightglue
+    python tools/probe_context.py rotation data/kpval/val_k1024.h5 LG=lg.json SAM=sam.json NN=nn.json
+    python tools/probe_context.py attention data/aliked/val.h5 --weights weights/sam_aliked.safetensors
 
 `positions`: a matcher (`samcli eval homography --matcher`) on the file's pairs with the keypoint positions as stored, scrambled (each image's positions
 permuted among its keypoints, descriptors kept) and all at the image centre; recall / precision of the stored
@@ -10,6 +12,8 @@ ground-truth matches (exact indices, so no position enters the scoring). A model
 loses matches when its positions are wrong.
 `rotation`: recall and precision at 3 px of `samcli eval homography` reports, binned by the in-plane rotation of
 each pair's homography (the rotation part of its linearisation at the origin).
+`attention`: per layer of a SAM, the mean entropy of image 0's self- and cross-attention over its image and group
+tokens (8 pairs, padding hidden), against log N' (uniform attention: the layer only adds a mean of all tokens).
 """
 from __future__ import annotations
 
@@ -22,6 +26,8 @@ import torch
 
 from sam.data.pairs import PairDataset, collate, to_model_input
 from sam.eval.baselines import build_matcher
+from sam.model import load_sam
+from sam.model.attention import split_heads
 
 ROTATION_BINS = ((0, 10), (10, 20), (20, 35), (35, 180))
 
@@ -81,6 +87,36 @@ def rotation_table(pairs: str, reports: dict[str, str]) -> list[dict]:
     return rows
 
 
+def attention_entropy(weights: str, pairs: str, num_pairs: int = 8) -> list[dict]:
+    """Per layer {"self", "cross", "uniform_self", "uniform_cross"}: mean entropy (nats) of image 0's attention rows
+    (real tokens; reference path) and that of uniform attention over the real keys."""
+    model, _ = load_sam(weights, inference_dtype="float32", fast_inference=False)
+    ds = PairDataset(pairs)
+    data = to_model_input(collate([ds[i] for i in range(min(num_pairs, len(ds)))]), mask_padding=True)
+    rows = []
+
+    def entropy(q, k, query_mask, key_mask):  # mean over real query rows; key_mask hides padding keys
+        logits = (q @ k.transpose(-1, -2)) / q.shape[-1] ** 0.5
+        p = logits.masked_fill(~key_mask[:, None, None, :], float("-inf")).softmax(-1)
+        h = -(p * p.clamp_min(1e-30).log()).sum(-1).mean(1)  # [B, M']
+        return float(h[query_mask].mean())
+
+    def hook(layer, args, kwargs, out):
+        x0, x1, m0, m1 = args[:4]
+        q0, k0, _ = [split_heads(t, layer.heads) for t in layer.qkv(x0).chunk(3, -1)]
+        _, k1, _ = [split_heads(t, layer.heads) for t in layer.qkv(x1).chunk(3, -1)]
+        uniform = lambda keys: float((keys.sum(1).float().log()[:, None] * m0).sum() / m0.sum())  # noqa: E731
+        rows.append({"self": entropy(q0, k0, m0, m0), "cross": entropy(q0, k1, m0, m1),
+                     "uniform_self": uniform(m0), "uniform_cross": uniform(m1)})
+
+    handles = [layer.register_forward_hook(hook, with_kwargs=True) for layer in model.layers]
+    with torch.inference_mode():
+        model(data)
+    for h in handles:
+        h.remove()
+    return rows
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="probe", required=True)
@@ -91,11 +127,19 @@ def main():
     r = sub.add_parser("rotation")
     r.add_argument("pairs")
     r.add_argument("reports", nargs="+", help="NAME=report.json")
+    t = sub.add_parser("attention")
+    t.add_argument("pairs")
+    t.add_argument("--weights")
     a = ap.parse_args()
     torch.set_num_threads(1)
     if a.probe == "positions":
         for mode, v in position_probe(build_matcher(a.matcher, weights=a.weights), a.pairs).items():
             print(f"{mode:10s} recall {v['recall']:.1f}  precision {v['precision']:.1f}  matches {v['matches']}")
+        return
+    if a.probe == "attention":
+        for i, row in enumerate(attention_entropy(a.weights, a.pairs)):
+            print(f"layer {i}: self-attention entropy {row['self']:.2f} (uniform {row['uniform_self']:.2f}), "
+                  f"cross {row['cross']:.2f} (uniform {row['uniform_cross']:.2f}) nats")
         return
     reports = dict(x.split("=", 1) for x in a.reports)
     print("| in-plane rotation | pairs | " + " | ".join(f"{n} R / P" for n in reports) + " |")
