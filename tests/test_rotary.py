@@ -1,4 +1,4 @@
-"""`model.rotary`: LightGlue's rotary encoding of relative positions in self-attention (README "Relative positions").
+"""`model.rotary`: LightGlue's rotary encoding of relative positions in self-attention (README "Attention that attends").
 Its attention depends on position differences only, group tokens are not rotated, the fast inference path equals
 the reference, training's gradients reach W_r, and tools/grow_layers.py --rotary adds it to trained weights."""
 import copy

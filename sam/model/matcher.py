@@ -37,8 +37,8 @@ default_conf = {
     "train_sinkhorn_mode": "exp",  # training: exp (exp-domain iterations, the reference's gradients) | log (reference)
     "train_cross_attention": "flash",  # training: flash (two fused calls, the reference's gradients) | shared (reference)
     "keypoint_norm": 0.7,
-    "rotary": False,             # + LightGlue's rotary encoding of relative positions in self-attention (not in the
-                                 # paper; README "Relative positions")
+    "rotary": False,             # + LightGlue's rotary encoding of relative positions in self-attention (not in
+                                 # the paper; README "Attention that attends")
     "rotary_init_std": 1.4,      # W_r ~ N(0, std): LightGlue's N(0, 1) on its [-1, 1] coordinates, 1 / (2 * 0.7) larger here
     # ablation switches (paper Tables 3-5)
     "group_token": "selection",  # selection | random | learnable
