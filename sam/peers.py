@@ -67,11 +67,17 @@ def require_inside_image(kpts: torch.Tensor, size: torch.Tensor) -> None:
                          f"in a {W:.0f} x {H:.0f} image): LightGlue needs keypoints inside the image")
 
 
+def run_lightglue(model, data: dict) -> dict:
+    """kornia LightGlue on one pair {"image0": {keypoints [1, M, 2], descriptors, image_size [1, 2]}, "image1": ...},
+    its keypoints checked first (require_inside_image): the one way in for the matcher and the teacher."""
+    for image in (data["image0"], data["image1"]):
+        require_inside_image(image["keypoints"], image["image_size"])
+    return model(data)
+
+
 def _pair_input(image: dict, b: int, keep: torch.Tensor) -> dict:
-    out = {"keypoints": image["keypoints"][b:b + 1, keep].float(), "descriptors": image["descriptors"][b:b + 1, keep].float(),
-           "image_size": image["image_size"][b:b + 1].float()}
-    require_inside_image(out["keypoints"], out["image_size"])
-    return out
+    return {"keypoints": image["keypoints"][b:b + 1, keep].float(), "descriptors": image["descriptors"][b:b + 1, keep].float(),
+            "image_size": image["image_size"][b:b + 1].float()}
 
 
 def _valid(image: dict, b: int) -> torch.Tensor:
@@ -97,7 +103,7 @@ class LightGlueMatcher:
             k0, k1 = _valid(a, b), _valid(b_, b)
             if len(k0) == 0 or len(k1) == 0:
                 continue
-            out = self.model({"image0": _pair_input(a, b, k0), "image1": _pair_input(b_, b, k1)})
+            out = run_lightglue(self.model, {"image0": _pair_input(a, b, k0), "image1": _pair_input(b_, b, k1)})
             m = out["matches0"][0].cpu()
             ok = m >= 0
             matches0[b, k0[ok]] = k1[m[ok]]
@@ -122,10 +128,9 @@ class LightGlueTeacher:
         """Keypoints [M, 2] pixels, descriptors [M, D], image sizes (W, H) -> log P [M+1, N+1] float32."""
         self._captured = None
         as_t = lambda x: torch.as_tensor(x, dtype=torch.float32)[None]  # noqa: E731
-        require_inside_image(as_t(kpts0), as_t(size0))
-        require_inside_image(as_t(kpts1), as_t(size1))
-        self.model({"image0": {"keypoints": as_t(kpts0), "descriptors": as_t(desc0), "image_size": as_t(size0)},
-                    "image1": {"keypoints": as_t(kpts1), "descriptors": as_t(desc1), "image_size": as_t(size1)}})
+        run_lightglue(self.model, {
+            "image0": {"keypoints": as_t(kpts0), "descriptors": as_t(desc0), "image_size": as_t(size0)},
+            "image1": {"keypoints": as_t(kpts1), "descriptors": as_t(desc1), "image_size": as_t(size1)}})
         if self._captured is None:
             raise RuntimeError("LightGlue returned before its last layer: the teacher needs full depth")
         return self._captured[0].float()
