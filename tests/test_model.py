@@ -318,31 +318,19 @@ def test_share_mlps_tool_keeps_every_other_tensor(pair_factory):
         share_mlps(model, "max")
 
 
-def _attention_entropy(model, data) -> tuple[float, float]:
-    """Mean entropy of layer 0's self- and cross-attention of image 0 (nats; log N' is uniform)."""
-    from sam.model.attention import split_heads
-
-    out = []
-
-    def hook(layer, args, kwargs, result):
-        q0, k0, _ = [split_heads(t, layer.heads) for t in layer.qkv(args[0]).chunk(3, -1)]
-        _, k1, _ = [split_heads(t, layer.heads) for t in layer.qkv(args[1]).chunk(3, -1)]
-        for k in (k0, k1):
-            a = (q0 @ k.transpose(-1, -2) / q0.shape[-1] ** 0.5).softmax(-1)
-            out.append(float(-(a * a.clamp_min(1e-12).log()).sum(-1).mean()))
-
-    handle = model.layers[0].register_forward_hook(hook, with_kwargs=True)
-    with torch.no_grad():
-        model(data)
-    handle.remove()
-    return tuple(out)
-
-
 def test_qk_init_gain_keeps_the_nn_start_and_makes_attention_attend(pair_factory):
     """qk_init_gain: with nn_init the untrained model still gives the nearest-neighbour assignment (residual
     branches are zero), every tensor but Q / K is what the same seed gives without it, and attention on
     unit-norm descriptors is far from uniform (torch's init: within 1 % of log N')."""
     import math
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    from probe_context import attention_entropy
+
+    def layer0(model):  # (self, cross) entropy of layer 0
+        row = attention_entropy(model, data)[0]
+        return row["self"], row["cross"]
 
     data, _, _ = pair_factory(B=2, M=40, N=40, dim=32, seed=5)
     plain = small_model(seed=2, nn_init=True, alpha_init=30.0)
@@ -352,5 +340,5 @@ def test_qk_init_gain_keeps_the_nn_start_and_makes_attention_attend(pair_factory
     with torch.no_grad():
         assert torch.allclose(plain(data)["log_assignment"], gained(data)["log_assignment"], atol=1e-5)
     uniform = math.log(40 + plain.conf["num_groups"])
-    assert min(_attention_entropy(plain, data)) > 0.99 * uniform
-    assert max(_attention_entropy(gained, data)) < 0.8 * uniform
+    assert min(layer0(plain)) > 0.99 * uniform
+    assert max(layer0(gained)) < 0.8 * uniform

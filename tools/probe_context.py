@@ -28,6 +28,7 @@ from sam.data.pairs import PairDataset, collate, to_model_input
 from sam.eval.baselines import build_matcher
 from sam.model import load_sam
 from sam.model.attention import split_heads
+from sam.model.encoding import apply_rotary
 
 ROTATION_BINS = ((0, 10), (10, 20), (20, 35), (35, 180))
 
@@ -87,33 +88,36 @@ def rotation_table(pairs: str, reports: dict[str, str]) -> list[dict]:
     return rows
 
 
-def attention_entropy(weights: str, pairs: str, num_pairs: int = 8) -> list[dict]:
-    """Per layer {"self", "cross", "uniform_self", "uniform_cross"}: mean entropy (nats) of image 0's attention rows
-    (real tokens; reference path) and that of uniform attention over the real keys."""
-    model, _ = load_sam(weights, inference_dtype="float32", fast_inference=False)
-    ds = PairDataset(pairs)
-    data = to_model_input(collate([ds[i] for i in range(min(num_pairs, len(ds)))]), mask_padding=True)
+def attention_entropy(model, data: dict) -> list[dict]:
+    """Per layer of `model` on `data` (SAM's input layout): {"self", "cross", "uniform_self", "uniform_cross"}, the
+    mean entropy (nats) of image 0's attention rows over its real tokens (rotated as the layer rotates them) and that
+    of uniform attention over the real keys. Recomputed from each layer's inputs, so any path of the model will do."""
     rows = []
 
-    def entropy(q, k, query_mask, key_mask):  # mean over real query rows; key_mask hides padding keys
+    def entropy(q, k, query_mask, key_mask):
         logits = (q @ k.transpose(-1, -2)) / q.shape[-1] ** 0.5
         p = logits.masked_fill(~key_mask[:, None, None, :], float("-inf")).softmax(-1)
         h = -(p * p.clamp_min(1e-30).log()).sum(-1).mean(1)  # [B, M']
         return float(h[query_mask].mean())
 
     def hook(layer, args, kwargs, out):
-        x0, x1, m0, m1 = args[:4]
+        x0, x1 = args[:2]
+        m0, m1 = (m if m is not None else torch.ones(x.shape[:2], dtype=torch.bool) for m, x in zip(args[2:4], (x0, x1)))
         q0, k0, _ = [split_heads(t, layer.heads) for t in layer.qkv(x0).chunk(3, -1)]
         _, k1, _ = [split_heads(t, layer.heads) for t in layer.qkv(x1).chunk(3, -1)]
+        rope0 = kwargs.get("rope0")
+        q0s, k0s = (q0, k0) if rope0 is None else (apply_rotary(q0, rope0), apply_rotary(k0, rope0))
         uniform = lambda keys: float((keys.sum(1).float().log()[:, None] * m0).sum() / m0.sum())  # noqa: E731
-        rows.append({"self": entropy(q0, k0, m0, m0), "cross": entropy(q0, k1, m0, m1),
+        rows.append({"self": entropy(q0s, k0s, m0, m0), "cross": entropy(q0, k1, m0, m1),
                      "uniform_self": uniform(m0), "uniform_cross": uniform(m1)})
 
     handles = [layer.register_forward_hook(hook, with_kwargs=True) for layer in model.layers]
-    with torch.inference_mode():
-        model(data)
-    for h in handles:
-        h.remove()
+    try:
+        with torch.inference_mode():
+            model(data)
+    finally:
+        for h in handles:
+            h.remove()
     return rows
 
 
@@ -137,7 +141,10 @@ def main():
             print(f"{mode:10s} recall {v['recall']:.1f}  precision {v['precision']:.1f}  matches {v['matches']}")
         return
     if a.probe == "attention":
-        for i, row in enumerate(attention_entropy(a.weights, a.pairs)):
+        model, _ = load_sam(a.weights, inference_dtype="float32")
+        ds = PairDataset(a.pairs)
+        data = to_model_input(collate([ds[i] for i in range(min(8, len(ds)))]), mask_padding=True)
+        for i, row in enumerate(attention_entropy(model, data)):
             print(f"layer {i}: self-attention entropy {row['self']:.2f} (uniform {row['uniform_self']:.2f}), "
                   f"cross {row['cross']:.2f} (uniform {row['uniform_cross']:.2f}) nats")
         return
