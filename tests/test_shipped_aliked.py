@@ -31,10 +31,10 @@ def test_weights_record_their_features():
 
 
 def test_graf_standing_against_aliked_mutual_nn_and_lightglue(graf_rows):
-    """The measured standing of the shipped release (README, Results), guarded as such: on graf it has more correct
-    matches than ALIKED mutual NN (303 against 279) at a higher precision (64.9 against 56.7 %), and stays below
-    pretrained LightGlue (323 correct, 69.6 %), with a usable homography (corner error 1.7 px against LightGlue's
-    1.9). The issue's goal (more correct matches than LightGlue at no lower precision) is not reached."""
+    """The measured standing of the shipped release (r6, README, Results), guarded as such: on graf it has more
+    correct matches than ALIKED mutual NN (306 against 279) at a higher precision (64.3 against 56.7 %), and stays
+    below pretrained LightGlue (323 correct, 69.6 %), with a usable homography (corner error 1.9 px, as LightGlue's).
+    The issue's goal (more correct matches than LightGlue at no lower precision) is not reached."""
     sam, nn, lg = graf_rows["sam"], graf_rows["nn-mutual"], graf_rows["lightglue"]
     assert sam["precision"] > nn["precision"] + 5, graf_rows
     assert sam["correct"] > nn["correct"] and sam["correct"] > 0.9 * lg["correct"], graf_rows
