@@ -1,5 +1,5 @@
 # Fine-tune from the shipped weights, equal steps, one thread each side by side (README "Attention that attends", "Fine-tuning the shipped model"):
-# ctrl = the shipped weights as they are; rope_qk8 = the same with rotary added and Q = K = 8 x orthogonal per layer
+# ctrl = r5 (the release before r6) as it is; rope_qk8 = the same with rotary added and Q = K = 8 x orthogonal per layer
 # (python tools/grow_layers.py weights/previous/sam_aliked_r5.safetensors --rotary --qk-gain 8 --out runs/sharp/init_rope_qk8.safetensors)
 set -e
 COMMON="--config configs/cpu_aliked_parallax.yaml --val data/aliked/val.h5 --quiet --set train.num_threads=1 \

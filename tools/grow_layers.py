@@ -25,7 +25,7 @@ def grow(model: SAM, n_layers: int, rotary: bool = False, qk_gain: float = 0.0) 
     """A model of `n_layers` >= model's whose first layers and every other tensor are `model`'s; the appended
     layers are nn_init layers (zero last linear of each message MLP: x -> x for image and group tokens).
     rotary: the model with the rotary encoding added (a new W_r; a model that has one keeps it).
-    qk_gain > 0: then every layer's Q and K (biases 0) replaced by qk_gain x one orthogonal matrix per layer."""
+    qk_gain > 0: every layer's Q and K replaced by qk_gain x one orthogonal matrix per layer (biases 0)."""
     old = model.conf["n_layers"]
     if n_layers < old:
         raise ValueError(f"--n-layers {n_layers} is fewer than the model's {old}")
