@@ -27,7 +27,6 @@ import torch
 from sam.data.pairs import PairDataset, collate, to_model_input
 from sam.eval.baselines import build_matcher
 from sam.model import load_sam
-from sam.model.attention import split_heads
 from sam.model.encoding import apply_rotary
 
 ROTATION_BINS = ((0, 10), (10, 20), (20, 35), (35, 180))
@@ -103,8 +102,8 @@ def attention_entropy(model, data: dict) -> list[dict]:
     def hook(layer, args, kwargs, out):
         x0, x1 = args[:2]
         m0, m1 = (m if m is not None else torch.ones(x.shape[:2], dtype=torch.bool) for m, x in zip(args[2:4], (x0, x1)))
-        q0, k0, _ = [split_heads(t, layer.heads) for t in layer.qkv(x0).chunk(3, -1)]
-        _, k1, _ = [split_heads(t, layer.heads) for t in layer.qkv(x1).chunk(3, -1)]
+        q0, k0, _ = layer._qkv(x0)
+        _, k1, _ = layer._qkv(x1)
         rope0 = kwargs.get("rope0")
         q0s, k0s = (q0, k0) if rope0 is None else (apply_rotary(q0, rope0), apply_rotary(k0, rope0))
         uniform = lambda keys: float((keys.sum(1).float().log()[:, None] * m0).sum() / m0.sum())  # noqa: E731
