@@ -2,6 +2,7 @@
 # ctrl = r5 (the release before r6) as it is; rope_qk8 = the same with rotary added and Q = K = 8 x orthogonal per layer
 # (python tools/grow_layers.py weights/previous/sam_aliked_r5.safetensors --rotary --qk-gain 8 --out runs/sharp/init_rope_qk8.safetensors)
 set -e
+mkdir -p runs/sharp
 COMMON="--config configs/cpu_aliked_parallax.yaml --val data/aliked/val.h5 --quiet --set train.num_threads=1 \
   --set model.separate_mlps=false --set train.warmup_steps=100 --set train.schedule_steps=1500 --set train.keep_every=250 \
   --set train.val_every=250 --set data.augment.enabled=true --set data.augment.swap=0.5 \
