@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from sam.data.augment import augment_pairs, check_conf, flip_images, subset_keypoints, swap_images
+from sam.data.augment import (augment_pairs, check_conf, flip_images, noise_descriptors, subset_keypoints,
+                              swap_images)
 from sam.data.pairs import PairDataset, collate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -119,7 +120,26 @@ def test_augment_pairs_is_a_function_of_the_generator_and_collates(pairs):
     assert off is pairs
 
 
-@pytest.mark.parametrize("bad", [{"keep_keypoints": [0.0, 1.0]}, {"keep_keypoints": [0.9, 0.5]}, {"swap": 1.5}])
+def test_descriptor_noise_keeps_norms_and_geometry_and_moves_descriptors_by_its_strength(pairs):
+    for item in pairs:
+        for strength in (0.0, 0.5):
+            n = noise_descriptors(item, strength, torch.Generator().manual_seed(0))
+            for i in (0, 1):
+                d, e = item[f"descriptors{i}"].float(), n[f"descriptors{i}"].float()
+                assert n[f"descriptors{i}"].dtype == item[f"descriptors{i}"].dtype
+                assert torch.allclose(e.norm(dim=-1), d.norm(dim=-1), atol=1e-2)
+                real = d.norm(dim=-1) > 0
+                cos = torch.nn.functional.cosine_similarity(d[real], e[real], dim=-1)
+                if strength == 0:
+                    assert torch.allclose(cos, torch.ones_like(cos), atol=1e-3)
+                else:  # noise of norm 0.5 |d| leaves cos about 1 / sqrt(1 + 0.25) = 0.89 in high dimension
+                    assert 0.8 < cos.mean() < 0.97
+                assert torch.equal(n[f"keypoints{i}"], item[f"keypoints{i}"])
+                assert torch.equal(n[f"gt_matches{i}"], item[f"gt_matches{i}"])
+
+
+@pytest.mark.parametrize("bad", [{"keep_keypoints": [0.0, 1.0]}, {"keep_keypoints": [0.9, 0.5]}, {"swap": 1.5},
+                                 {"descriptor_noise": -0.1}])
 def test_bad_augment_config_is_refused(bad):
     conf = {"enabled": True, "swap": 0.5, "keep_keypoints": [1.0, 1.0], "flip": 0.0, **bad}
     with pytest.raises(ValueError, match="data.augment"):

@@ -9,7 +9,11 @@ keeps the ground truth exact:
 - keypoint subsets: each image keeps a random subset of its keypoints, so the competitors of every match change;
   a match whose partner is dropped becomes unmatched (-1), teacher entries pointing at dropped keypoints are
   removed (the rest renormalise in the loss, sam.model.losses);
-- flip: both images mirrored left-right (keypoints, homography, intrinsics), so layouts are not memorised.
+- flip: both images mirrored left-right (keypoints, homography, intrinsics), so layouts are not memorised;
+- descriptor noise: each descriptor gets isotropic Gaussian noise of a random relative norm (drawn per pair, up to
+  `descriptor_noise`) and keeps its norm, so appearance alone decides fewer matches and the positions and the other
+  keypoints must (the shipped model loses 4.7 recall points when positions are scrambled, LightGlue 68: README
+  "Attention that attends"). Teacher labels stay those of the clean descriptors: the target is what the peer saw.
 
 `augment_pairs(items, conf, generator)` works on a batch's items before collation, so one keypoint count per side
 holds for the whole batch; the trainer seeds the generator from (seed, step, rank), so a resumed run draws the same.
@@ -30,6 +34,7 @@ default_conf = {
     "swap": 0.5,                 # probability of exchanging the two images of a pair
     "keep_keypoints": [1.0, 1.0],  # fraction of each image's keypoints kept, drawn uniformly per batch and side
     "flip": 0.0,                 # probability of mirroring both images left-right
+    "descriptor_noise": 0.0,     # largest relative norm |noise| / |descriptor| (drawn uniformly per pair); 0: off
 }
 
 _SIDE_KEYS = ("keypoints", "scores", "descriptors", "gt_matches", "teacher_idx", "teacher_logp", "K", "image_size")
@@ -49,6 +54,8 @@ def check_conf(conf: dict) -> None:
     for key in ("swap", "flip"):
         if not 0.0 <= conf[key] <= 1.0:
             raise ValueError(f"data.augment.{key} is a probability, not {conf[key]}")
+    if not 0.0 <= conf.get("descriptor_noise", 0.0) <= 10.0:
+        raise ValueError(f"data.augment.descriptor_noise is a relative norm in [0, 10], not {conf['descriptor_noise']}")
 
 
 def image_size(item: dict, i: int) -> torch.Tensor:
@@ -83,6 +90,22 @@ def flip_images(item: dict) -> dict:
     if "H_0to1" in item:
         H = item["H_0to1"]
         out["H_0to1"] = (A[1] @ H.double() @ torch.linalg.inv(A[0])).to(H.dtype)
+    return out
+
+
+def noise_descriptors(item: dict, strength: float, generator: torch.Generator) -> dict:
+    """Descriptors [K, D] of both images plus Gaussian noise of norm `strength` x their own, rescaled to the
+    original norm (zero descriptors, i.e. padding, stay zero)."""
+    out = dict(item)
+    for i in (0, 1):
+        d = item[f"descriptors{i}"]
+        d32 = d.float()
+        norm = d32.norm(dim=-1, keepdim=True)
+        noise = torch.randn(d32.shape, generator=generator)
+        noise = noise / noise.norm(dim=-1, keepdim=True).clamp(min=1e-12) * norm * strength
+        noisy = d32 + noise
+        noisy = noisy / noisy.norm(dim=-1, keepdim=True).clamp(min=1e-12) * norm
+        out[f"descriptors{i}"] = noisy.to(d.dtype)
     return out
 
 
@@ -131,6 +154,9 @@ def augment_pairs(items: list[dict], conf: dict, generator: torch.Generator) -> 
             item = swap_images(item)
         if torch.rand((), generator=generator) < conf["flip"]:
             item = flip_images(item)
+        if conf.get("descriptor_noise", 0.0) > 0:
+            strength = conf["descriptor_noise"] * float(torch.rand((), generator=generator))
+            item = noise_descriptors(item, strength, generator)
         out.append(item)
     lo, hi = conf["keep_keypoints"]
     if hi < 1.0 or lo < 1.0:
