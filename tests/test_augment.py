@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from sam.data.augment import (augment_pairs, check_conf, flip_images, noise_descriptors, subset_keypoints,
-                              swap_images)
+from sam.data.augment import (augment_pairs, check_conf, default_conf, flip_images, noise_descriptors,
+                              subset_keypoints, swap_images)
 from sam.data.pairs import PairDataset, collate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -107,7 +107,7 @@ def test_keypoint_subset_keeps_exactly_the_matches_whose_both_ends_survive(pairs
 
 
 def test_augment_pairs_is_a_function_of_the_generator_and_collates(pairs):
-    conf = {"enabled": True, "swap": 0.5, "keep_keypoints": [0.5, 0.9], "flip": 0.5}
+    conf = {**default_conf, "enabled": True, "swap": 0.5, "keep_keypoints": [0.5, 0.9], "flip": 0.5}
     a = augment_pairs(pairs, conf, torch.Generator().manual_seed(3))
     b = augment_pairs(pairs, conf, torch.Generator().manual_seed(3))
     batch = collate(a)
@@ -141,7 +141,7 @@ def test_descriptor_noise_keeps_norms_and_geometry_and_moves_descriptors_by_its_
 @pytest.mark.parametrize("bad", [{"keep_keypoints": [0.0, 1.0]}, {"keep_keypoints": [0.9, 0.5]}, {"swap": 1.5},
                                  {"descriptor_noise": -0.1}])
 def test_bad_augment_config_is_refused(bad):
-    conf = {"enabled": True, "swap": 0.5, "keep_keypoints": [1.0, 1.0], "flip": 0.0, **bad}
+    conf = {**default_conf, "enabled": True, "swap": 0.5, "keep_keypoints": [1.0, 1.0], "flip": 0.0, **bad}
     with pytest.raises(ValueError, match="data.augment"):
         check_conf(conf)
 

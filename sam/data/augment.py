@@ -54,7 +54,7 @@ def check_conf(conf: dict) -> None:
     for key in ("swap", "flip"):
         if not 0.0 <= conf[key] <= 1.0:
             raise ValueError(f"data.augment.{key} is a probability, not {conf[key]}")
-    if not 0.0 <= conf.get("descriptor_noise", 0.0) <= 10.0:
+    if not 0.0 <= conf["descriptor_noise"] <= 10.0:
         raise ValueError(f"data.augment.descriptor_noise is a relative norm in [0, 10], not {conf['descriptor_noise']}")
 
 
@@ -154,7 +154,7 @@ def augment_pairs(items: list[dict], conf: dict, generator: torch.Generator) -> 
             item = swap_images(item)
         if torch.rand((), generator=generator) < conf["flip"]:
             item = flip_images(item)
-        if conf.get("descriptor_noise", 0.0) > 0:
+        if conf["descriptor_noise"] > 0:
             strength = conf["descriptor_noise"] * float(torch.rand((), generator=generator))
             item = noise_descriptors(item, strength, generator)
         out.append(item)
