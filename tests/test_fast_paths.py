@@ -289,3 +289,75 @@ def test_shared_exp_limit_follows_the_l2_cache(tmp_path):
     assert attention.shared_exp_max_elements(None) == attention.shared_exp_max_elements(2.0) == 7_000_000
     small = attention.shared_exp_max_elements(0.5)
     assert 4 * 514 ** 2 <= small < 4 * 1026 ** 2
+
+
+def _batch_and_gt(pair_factory):
+    pairs = [pair_factory(M=m, dim=32, seed=s) for m, s in ((40, 0), (31, 1))]
+    data = padded_batch([p[0] for p in pairs])
+    M = data["image0"]["keypoints"].shape[1]
+    pad = lambda t: torch.cat([t, t.new_full((M - t.shape[0],), -2)])  # noqa: E731
+    gt = {"gt_matches0": torch.stack([pad(p[1][0]) for p in pairs]), "gt_matches1": torch.stack([pad(p[2][0]) for p in pairs])}
+    return data, gt
+
+
+def test_training_under_bf16_autocast_runs_the_network_in_bf16(pair_factory):
+    """train.bf16 (the trainer's autocast around the forward) reaches the network: its projections run in bf16,
+    while the assignment stays fp32 and loss and gradients stay within bf16's rounding of fp32's. (The model's
+    forward once switched autocast off outside inference, so train.bf16 silently trained in fp32.)"""
+    model = structured_model(alpha_init=30.0).train()
+    data, gt = _batch_and_gt(pair_factory)
+    dtypes = []
+    hook = model.layers[0].qkv.register_forward_hook(lambda mod, inp, out: dtypes.append(out.dtype))
+    results = {}
+    for bf16 in (False, True):
+        dtypes.clear()
+        model.zero_grad()
+        torch.manual_seed(3)  # the same Gumbel noise
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            pred = model(data)
+            loss = model.loss(pred, gt)["total"].mean()
+        loss.backward()
+        assert pred["log_assignment"].dtype == torch.float32 and loss.dtype == torch.float32
+        assert set(dtypes) == {torch.bfloat16 if bf16 else torch.float32}
+        results[bf16] = loss.item(), torch.cat([p.grad.flatten() for p in model.parameters() if p.grad is not None])
+    hook.remove()
+    (loss32, grad32), (loss16, grad16) = results[False], results[True]
+    assert abs(loss16 - loss32) <= 2e-2 * abs(loss32), (loss16, loss32)
+    assert (grad16 - grad32).norm() <= 5e-2 * grad32.norm(), ((grad16 - grad32).norm(), grad32.norm())
+    assert not torch.equal(grad16, grad32)  # bf16 really ran
+
+
+def test_training_attention_under_bf16_autocast_is_fp32_attention():
+    """In CPU training under bf16 autocast, attention is torch's fp32 kernel on the bf16 inputs (its bf16 backward
+    is slower there): output and input gradients are exactly fp32's, rounded to bf16."""
+    torch.manual_seed(0)
+    q, k, v = (torch.randn(2, 4, 37, 16).bfloat16().requires_grad_() for _ in range(3))
+    mask = torch.arange(37)[None, None, None, :] < torch.tensor([37, 30])[:, None, None, None]
+    grad_out = torch.randn(2, 4, 37, 16)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = attention.sdpa(q, k, v, attn_mask=mask)
+    out.backward(grad_out.bfloat16())
+    ref_in = [t.detach().float().requires_grad_() for t in (q, k, v)]
+    ref = torch.nn.functional.scaled_dot_product_attention(*ref_in, attn_mask=mask)
+    ref.backward(grad_out.bfloat16().float())
+    assert out.dtype == torch.bfloat16 and torch.equal(out, ref.bfloat16())
+    for t, r in zip((q, k, v), ref_in):
+        assert torch.equal(t.grad, r.grad.bfloat16())
+
+
+def test_bf16_inference_cross_attention_takes_the_fused_kernel(monkeypatch):
+    """At inference the shared-exp branch serves fp32 only; in bf16 the fused kernel is faster at every size, so a
+    small bf16 problem takes flash attention both ways (and a small fp32 one still the shared exp)."""
+    torch.manual_seed(0)
+    qkv = [torch.randn(1, 4, 50, 16) for _ in range(6)]
+    calls = []
+    shared = attention._shared_exp_cross_attention
+    monkeypatch.setattr(attention, "_shared_exp_cross_attention", lambda *a: calls.append(a[0].dtype) or shared(*a))
+    monkeypatch.setattr(attention, "SHARED_EXP_MAX_ELEMENTS", 10 ** 9)
+    with torch.no_grad():
+        out32 = attention.fast_cross_attention(*qkv)
+        out16 = attention.fast_cross_attention(*(t.bfloat16() for t in qkv))
+        flash16 = attention.flash_cross_attention(*(t.bfloat16() for t in qkv))
+    assert calls == [torch.float32]
+    assert all(torch.equal(a, b) for a, b in zip(out16, flash16))
+    assert all(torch.allclose(a.float(), b, atol=3e-2) for a, b in zip(out16, out32))

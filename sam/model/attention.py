@@ -58,6 +58,18 @@ def shared_cross_attention(q0, k0, v0, q1, k1, v1, mask0=None, mask1=None):
     return attn01 @ v1, attn10.transpose(-1, -2) @ v0
 
 
+def sdpa(q, k, v, attn_mask=None, scale=None):
+    """`F.scaled_dot_product_attention`, except in CPU training under bf16 autocast, where it runs in fp32 on
+    upcast inputs and returns bf16: torch's CPU flash-attention backward is slower in bf16 than in fp32 (8 pairs,
+    4 heads, 514 tokens, head size 32, fwd + bwd on 2 threads of an AMX Xeon: 30-46 against 23-30 ms), and fp32 is
+    the reference's arithmetic. The fused bf16 forward is fast and kept at inference."""
+    if q.dtype == torch.bfloat16 and q.device.type == "cpu" and torch.is_grad_enabled():
+        with torch.autocast("cpu", enabled=False):
+            out = F.scaled_dot_product_attention(q.float(), k.float(), v.float(), attn_mask=attn_mask, scale=scale)
+        return out.to(q.dtype)
+    return F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask, scale=scale)
+
+
 def flash_cross_attention(q0, k0, v0, q1, k1, v1, mask0=None, mask1=None):
     """`shared_cross_attention` as two fused attention calls: softmax(S) V1 = SDPA(q0, k1, v1) and
     softmax(S^T) V0 = SDPA(k1, q0, v0) with S's scale. Same shapes, same values up to rounding, differentiable;
@@ -65,8 +77,7 @@ def flash_cross_attention(q0, k0, v0, q1, k1, v1, mask0=None, mask1=None):
     scale = q0.shape[-1] ** -0.5
     m1 = mask1[:, None, None, :] if mask1 is not None else None
     m0 = mask0[:, None, None, :] if mask0 is not None else None
-    return (F.scaled_dot_product_attention(q0, k1, v1, attn_mask=m1, scale=scale),
-            F.scaled_dot_product_attention(k1, q0, v0, attn_mask=m0, scale=scale))
+    return sdpa(q0, k1, v1, attn_mask=m1, scale=scale), sdpa(k1, q0, v0, attn_mask=m0, scale=scale)
 
 
 def l2_cache_mib(path: str = "/sys/devices/system/cpu/cpu0/cache/index2/size") -> float | None:
@@ -131,7 +142,8 @@ def fast_cross_attention(q0, k0, v0, q1, k1, v1, mask0=None, mask1=None):
     B, H, M, D = q0.shape
     N = k1.shape[2]
     per_pair = H * M * N
-    if q0.device.type == "cpu" and 0 < per_pair <= SHARED_EXP_MAX_ELEMENTS:
+    # bf16 (autocast): the fused kernel's bf16 path beats elementwise passes over a bf16 S at every size
+    if q0.device.type == "cpu" and q0.dtype == torch.float32 and 0 < per_pair <= SHARED_EXP_MAX_ELEMENTS:
         chunk = max(1, SHARED_EXP_MAX_ELEMENTS // per_pair)
         outs = []
         for s in range(0, B, chunk):
@@ -154,7 +166,7 @@ def self_attention(q, k, v, mask=None, rope=None):
     if rope is not None:
         q, k = apply_rotary(q, rope), apply_rotary(k, rope)
     attn_mask = mask[:, None, None, :] if mask is not None else None
-    return F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask)
+    return sdpa(q, k, v, attn_mask=attn_mask)
 
 
 class MultiLevelAttentionLayer(nn.Module):

@@ -5,6 +5,7 @@ image tokens = wave-encoded descriptors -> + k selected group tokens -> L multi-
 """
 from __future__ import annotations
 
+import contextlib
 import math
 
 import torch
@@ -195,8 +196,12 @@ class SAM(nn.Module):
         inference = not self.training and not torch.is_grad_enabled()
         fast = inference and self.conf["fast_inference"]
         dev = data["image0"]["keypoints"].device.type
-        dtype = autocast_dtype(self.conf["inference_dtype"], dev) if fast else torch.float32
-        with torch.autocast(dev, dtype=dtype, enabled=dtype != torch.float32):
+        if fast:
+            dtype = autocast_dtype(self.conf["inference_dtype"], dev)
+            precision = torch.autocast(dev, dtype=dtype, enabled=dtype != torch.float32)
+        else:  # training and the reference path: the caller's autocast (train.bf16) applies, none by default
+            precision = contextlib.nullcontext()
+        with precision:
             scores, parts = self._network(data, fast)
             if self.conf["bidirectional"]:
                 # each order's scores carry its own group term; the returned group outputs are the given order's
