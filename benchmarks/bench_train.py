@@ -6,7 +6,8 @@
   cross-attention in training), fp32;
 - fast: exp-domain Sinkhorn and flash cross-attention (the defaults; the reference's gradients,
   tests/test_fast_paths.py), fp32;
-- fast + bf16: the same under bf16 autocast of the network (`train.bf16`), where the CPU has AMX/AVX512-BF16.
+- fast + bf16: the same under bf16 autocast of the network (`train.bf16`; attention stays torch's fp32 kernel on a
+  CPU, `sam.model.attention.sdpa`), where the CPU has AMX/AVX512-BF16.
 
     python benchmarks/bench_train.py [--steps 4] [--batch-size 8] [--keypoints 512] [--threads N] [--profile N]
 

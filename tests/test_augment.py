@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from sam.data.augment import (augment_pairs, check_conf, default_conf, flip_images, noise_descriptors,
+from sam.data.augment import (augment_pairs, check_conf, default_conf, flip_images, kept_count, noise_descriptors,
                               subset_keypoints, swap_images)
 from sam.data.pairs import PairDataset, collate
 
@@ -138,8 +138,21 @@ def test_descriptor_noise_keeps_norms_and_geometry_and_moves_descriptors_by_its_
                 assert torch.equal(n[f"gt_matches{i}"], item[f"gt_matches{i}"])
 
 
+def test_kept_counts_are_whole_multiples_so_batch_shapes_repeat():
+    """keep_multiple 32 on 512 keypoints kept at [0.7, 1]: six batch sizes instead of ~150 (each new shape costs
+    oneDNN a kernel compilation), the nearest multiple of each drawn count, never more than all nor fewer than one."""
+    draws = torch.linspace(0.7, 1.0, 301).tolist()
+    assert {kept_count(512, f, 32) for f in draws} == {352, 384, 416, 448, 480, 512}
+    assert len({kept_count(512, f, 1) for f in draws}) > 150
+    for total, f in ((512, 0.8), (500, 0.999), (20, 0.5), (5, 0.01), (1000, 0.7)):
+        k = kept_count(total, f, 32)
+        assert 1 <= k <= total and (k % 32 == 0 or k == total)
+        assert abs(k - total * f) <= 16 or k in (total, 32)
+    assert kept_count(512, 0.8) == round(0.8 * 512)  # multiple 1: the drawn count itself
+
+
 @pytest.mark.parametrize("bad", [{"keep_keypoints": [0.0, 1.0]}, {"keep_keypoints": [0.9, 0.5]}, {"swap": 1.5},
-                                 {"descriptor_noise": -0.1}])
+                                 {"descriptor_noise": -0.1}, {"keep_multiple": 0}, {"keep_multiple": 1.5}])
 def test_bad_augment_config_is_refused(bad):
     conf = {**default_conf, "enabled": True, "swap": 0.5, "keep_keypoints": [1.0, 1.0], "flip": 0.0, **bad}
     with pytest.raises(ValueError, match="data.augment"):

@@ -33,6 +33,8 @@ default_conf = {
     "enabled": False,
     "swap": 0.5,                 # probability of exchanging the two images of a pair
     "keep_keypoints": [1.0, 1.0],  # fraction of each image's keypoints kept, drawn uniformly per batch and side
+    "keep_multiple": 32,         # kept counts rounded to a multiple of this (1: any count): few distinct batch
+                                 # shapes, so oneDNN's per-shape kernels are reused (README "Training throughput")
     "flip": 0.0,                 # probability of mirroring both images left-right
     "descriptor_noise": 0.0,     # largest relative norm |noise| / |descriptor| (drawn uniformly per pair); 0: off
 }
@@ -51,6 +53,8 @@ def check_conf(conf: dict) -> None:
     lo, hi = conf["keep_keypoints"]
     if not 0.0 < lo <= hi <= 1.0:
         raise ValueError(f"data.augment.keep_keypoints must be [lo, hi] with 0 < lo <= hi <= 1, not {conf['keep_keypoints']}")
+    if not (isinstance(conf["keep_multiple"], int) and conf["keep_multiple"] >= 1):
+        raise ValueError(f"data.augment.keep_multiple must be a whole number >= 1, not {conf['keep_multiple']}")
     for key in ("swap", "flip"):
         if not 0.0 <= conf[key] <= 1.0:
             raise ValueError(f"data.augment.{key} is a probability, not {conf[key]}")
@@ -139,6 +143,16 @@ def subset_keypoints(item: dict, keep0: torch.Tensor, keep1: torch.Tensor) -> di
     return out
 
 
+def kept_count(total: int, fraction: float, multiple: int = 1) -> int:
+    """How many of `total` keypoints a kept `fraction` leaves: the nearest multiple of `multiple`, within
+    [min(multiple, total), total] (1 <= count). Whole multiples keep the batch shapes few: oneDNN compiles a kernel
+    for every new GEMM shape, and with a count drawn from [0.7, 1] x 512 bf16 training lost all its speed-up to it."""
+    k = max(1, round(total * fraction))
+    if multiple > 1:
+        k = min(total, max(multiple, round(k / multiple) * multiple))
+    return k
+
+
 def _random_subset(n: int, k: int, generator: torch.Generator) -> torch.Tensor:
     return torch.randperm(n, generator=generator)[:k].sort().values
 
@@ -162,7 +176,7 @@ def augment_pairs(items: list[dict], conf: dict, generator: torch.Generator) -> 
     if hi < 1.0 or lo < 1.0:
         M, N = out[0]["keypoints0"].shape[0], out[0]["keypoints1"].shape[0]
         fractions = lo + (hi - lo) * torch.rand(2, generator=generator)
-        m, n = max(1, round(M * float(fractions[0]))), max(1, round(N * float(fractions[1])))
+        m, n = kept_count(M, float(fractions[0]), conf["keep_multiple"]), kept_count(N, float(fractions[1]), conf["keep_multiple"])
         out = [subset_keypoints(it, _random_subset(it["keypoints0"].shape[0], m, generator),
                                 _random_subset(it["keypoints1"].shape[0], n, generator)) for it in out]
     return out
