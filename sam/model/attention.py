@@ -61,8 +61,8 @@ def shared_cross_attention(q0, k0, v0, q1, k1, v1, mask0=None, mask1=None):
 def sdpa(q, k, v, attn_mask=None, scale=None):
     """`F.scaled_dot_product_attention`, except in CPU training under bf16 autocast, where it runs in fp32 on
     upcast inputs and returns bf16: torch's CPU flash-attention backward is slower in bf16 than in fp32 (8 pairs,
-    4 heads, 514 tokens, head size 32, fwd + bwd on 2 threads of an AMX Xeon: 30-46 against 23-30 ms), and fp32 is
-    the reference's arithmetic. The fused bf16 forward is fast and kept at inference."""
+    4 heads, 514 tokens, head size 32, fwd + bwd on 2 threads of an AMX Xeon: 30-49 against 23-32 ms over several
+    runs), and fp32 is the reference's arithmetic. The fused bf16 forward is fast and kept at inference."""
     if q.dtype == torch.bfloat16 and q.device.type == "cpu" and torch.is_grad_enabled():
         with torch.autocast("cpu", enabled=False):
             out = F.scaled_dot_product_attention(q.float(), k.float(), v.float(), attn_mask=attn_mask, scale=scale)
