@@ -241,6 +241,16 @@ def _loss_and_grads(model, data, gt, seed=3):
     return loss.item(), torch.cat([p.grad.flatten() for p in model.parameters() if p.grad is not None])
 
 
+def _batch_and_gt(pair_factory):
+    """A padded, masked batch of two pairs (40 and 31 keypoints) and its ground truth, padding ignored (-2)."""
+    pairs = [pair_factory(M=m, dim=32, seed=s) for m, s in ((40, 0), (31, 1))]
+    data = padded_batch([p[0] for p in pairs])
+    M = data["image0"]["keypoints"].shape[1]
+    pad = lambda t: torch.cat([t, t.new_full((M - t.shape[0],), -2)])  # noqa: E731
+    gt = {"gt_matches0": torch.stack([pad(p[1][0]) for p in pairs]), "gt_matches1": torch.stack([pad(p[2][0]) for p in pairs])}
+    return data, gt
+
+
 @pytest.mark.parametrize("reference", [("train_sinkhorn_mode", "log"), ("train_cross_attention", "shared")])
 @pytest.mark.parametrize("alpha", [30.0, 400.0])  # 400: a calibrated nn_init, most exp() arguments underflow
 def test_training_fast_paths_give_the_reference_gradients(pair_factory, alpha, reference):
@@ -253,11 +263,7 @@ def test_training_fast_paths_give_the_reference_gradients(pair_factory, alpha, r
     assert fast.conf[key] != value
     ref = copy.deepcopy(fast)
     ref.conf = {**fast.conf, key: value}
-    pairs = [pair_factory(M=m, dim=32, seed=s) for m, s in ((40, 0), (31, 1))]
-    data = padded_batch([p[0] for p in pairs])
-    M = data["image0"]["keypoints"].shape[1]
-    pad = lambda t: torch.cat([t, t.new_full((M - t.shape[0],), -2)])  # noqa: E731
-    gt = {"gt_matches0": torch.stack([pad(p[1][0]) for p in pairs]), "gt_matches1": torch.stack([pad(p[2][0]) for p in pairs])}
+    data, gt = _batch_and_gt(pair_factory)
     loss_f, grad_f = _loss_and_grads(fast, data, gt)
     loss_r, grad_r = _loss_and_grads(ref, data, gt)
     assert abs(loss_f - loss_r) <= 1e-5 * abs(loss_r), (loss_f, loss_r)
@@ -289,15 +295,6 @@ def test_shared_exp_limit_follows_the_l2_cache(tmp_path):
     assert attention.shared_exp_max_elements(None) == attention.shared_exp_max_elements(2.0) == 7_000_000
     small = attention.shared_exp_max_elements(0.5)
     assert 4 * 514 ** 2 <= small < 4 * 1026 ** 2
-
-
-def _batch_and_gt(pair_factory):
-    pairs = [pair_factory(M=m, dim=32, seed=s) for m, s in ((40, 0), (31, 1))]
-    data = padded_batch([p[0] for p in pairs])
-    M = data["image0"]["keypoints"].shape[1]
-    pad = lambda t: torch.cat([t, t.new_full((M - t.shape[0],), -2)])  # noqa: E731
-    gt = {"gt_matches0": torch.stack([pad(p[1][0]) for p in pairs]), "gt_matches1": torch.stack([pad(p[2][0]) for p in pairs])}
-    return data, gt
 
 
 def test_training_under_bf16_autocast_runs_the_network_in_bf16(pair_factory):
