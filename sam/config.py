@@ -37,6 +37,7 @@ DEFAULT_CONFIG = {
     "train": {
         "seed": 0,
         "init_weights": None,    # start from these weights (SAM safetensors or a run's checkpoint_*.safetensors): fine-tuning
+        "freeze": [],            # parameter-name prefixes kept fixed (e.g. [layers., input_proj]): trains the rest only
         "epochs": 10,
         "max_steps": None,       # stop early (the schedule still spans `epochs`, unless schedule_steps)
         "schedule_steps": None,  # length of the lr schedule in steps (default: epochs * steps per epoch)

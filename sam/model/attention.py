@@ -11,6 +11,10 @@ Same function, float rounding aside.
 Training (autograd on) takes the reference layer with the cross-attention the model's `train_cross_attention`
 names: "flash" (the default: the two fused calls, differentiable, the reference's gradients; S and its two
 softmaxes are never stored for backward) or "shared" (the reference, S materialised once).
+
+`SequentialAttentionLayer` (`model.layer_type: sequential`, not in the paper) is LightGlue's layer instead: a
+self-attention block, then a cross-attention block, each with its own projections and MLP, so that a pretrained
+LightGlue's transformer can be SAM's start (tools/transplant_lightglue.py).
 """
 from __future__ import annotations
 
@@ -189,6 +193,14 @@ class MultiLevelAttentionLayer(nn.Module):
         """(MLP of image 0, MLP of image 1): the same module when shared."""
         return self.mlp0, self._modules.get("mlp1", self.mlp0)
 
+    def init_attention_as_retrieval(self, w: torch.Tensor) -> None:
+        """Q = K = `w` (see SAM.conf qk_init_gain); V unchanged."""
+        C = w.shape[0]
+        with torch.no_grad():
+            self.qkv.weight[:C] = w
+            self.qkv.weight[C:2 * C] = w
+            self.qkv.bias[:2 * C] = 0.0
+
     def _qkv(self, x):
         return [split_heads(t, self.heads) for t in self.qkv(x).chunk(3, dim=-1)]
 
@@ -251,4 +263,62 @@ class MultiLevelAttentionLayer(nn.Module):
         mlp0, mlp1 = self.mlps
         x0 = x0 + mlp0(torch.cat([x0, self.out_self(sa0), self.out_cross(ca0)], -1))
         x1 = x1 + mlp1(torch.cat([x1, self.out_self(sa1), self.out_cross(ca1)], -1))
+        return x0, x1
+
+
+class SequentialAttentionLayer(nn.Module):
+    """LightGlue's layer (Lindenberger et al., ICCV 2023) on SAM's tokens: x <- x + MLP_s([x | SA(x)]), then
+    x <- x + MLP_c([x | CA(x)]). Unlike the paper's joint layer, self- and cross-attention have their own
+    projections; cross-attention uses one projection for queries and keys (S = qk0 qk1^T / sqrt(d), LightGlue's
+    bidirectional attention), so the layer treats the two images alike. separate_mlps=False: one MLP per block for
+    both images (LightGlue's); True: one per image and block."""
+
+    def __init__(self, dim: int, num_heads: int, separate_mlps: bool = True):
+        super().__init__()
+        self.heads = num_heads
+        self.self_qkv = nn.Linear(dim, 3 * dim)
+        self.self_out = nn.Linear(dim, dim)
+        self.cross_qk = nn.Linear(dim, dim)
+        self.cross_v = nn.Linear(dim, dim)
+        self.cross_out = nn.Linear(dim, dim)
+        self.self_mlp0 = mlp([2 * dim, 2 * dim, dim], norm="ln")
+        self.cross_mlp0 = mlp([2 * dim, 2 * dim, dim], norm="ln")
+        if separate_mlps:
+            self.self_mlp1 = mlp([2 * dim, 2 * dim, dim], norm="ln")
+            self.cross_mlp1 = mlp([2 * dim, 2 * dim, dim], norm="ln")
+
+    @property
+    def mlps(self) -> tuple[nn.Module, ...]:
+        """(self MLP of image 0, of image 1, cross MLP of image 0, of image 1): the same module when shared."""
+        return (self.self_mlp0, self._modules.get("self_mlp1", self.self_mlp0),
+                self.cross_mlp0, self._modules.get("cross_mlp1", self.cross_mlp0))
+
+    def init_attention_as_retrieval(self, w: torch.Tensor) -> None:
+        """Queries and keys of both blocks start as `w` (see SAM.conf qk_init_gain)."""
+        C = w.shape[0]
+        with torch.no_grad():
+            self.self_qkv.weight[:C] = w
+            self.self_qkv.weight[C:2 * C] = w
+            self.self_qkv.bias[:2 * C] = 0.0
+            self.cross_qk.weight.copy_(w)
+            self.cross_qk.bias.zero_()
+
+    def _self_block(self, x, mlp, mask, rope):
+        q, k, v = [split_heads(t, self.heads) for t in self.self_qkv(x).chunk(3, dim=-1)]
+        message = self.self_out(merge_heads(self_attention(q, k, v, mask, rope)))
+        return x + mlp(torch.cat([x, message], -1))
+
+    def forward(self, x0, x1, mask0=None, mask1=None, fast: bool = False, flash_cross: bool = False,
+                rope0=None, rope1=None):
+        """As MultiLevelAttentionLayer.forward: x0 [B, M', C], x1 [B, N', C] -> updated x0, x1. fast=True (no
+        autograd) takes `fast_cross_attention`, flash_cross the two fused calls, else S is materialised once."""
+        smlp0, smlp1, cmlp0, cmlp1 = self.mlps
+        x0 = self._self_block(x0, smlp0, mask0, rope0)
+        x1 = self._self_block(x1, smlp1, mask1, rope1)
+        qk0, qk1 = split_heads(self.cross_qk(x0), self.heads), split_heads(self.cross_qk(x1), self.heads)
+        v0, v1 = split_heads(self.cross_v(x0), self.heads), split_heads(self.cross_v(x1), self.heads)
+        cross_attention = fast_cross_attention if fast else flash_cross_attention if flash_cross else shared_cross_attention
+        m0, m1 = cross_attention(qk0, qk0, v0, qk1, qk1, v1, mask0, mask1)
+        x0 = x0 + cmlp0(torch.cat([x0, self.cross_out(merge_heads(m0))], -1))
+        x1 = x1 + cmlp1(torch.cat([x1, self.cross_out(merge_heads(m1))], -1))
         return x0, x1

@@ -12,7 +12,7 @@ import torch
 from torch import nn
 
 from ..precision import DTYPES, autocast_dtype
-from .attention import MultiLevelAttentionLayer
+from .attention import MultiLevelAttentionLayer, SequentialAttentionLayer
 from .encoding import RotaryPositions, WavePositionEncoder, normalize_keypoints
 from .grouping import GroupTokenSelection, TokenGrouping
 from .losses import group_loss, match_loss
@@ -41,6 +41,9 @@ default_conf = {
     "rotary": False,             # + LightGlue's rotary encoding of relative positions in self-attention (not in
                                  # the paper; README "Attention that attends")
     "rotary_init_std": 1.4,      # W_r ~ N(0, std): LightGlue's N(0, 1) on its [-1, 1] coordinates, 1 / (2 * 0.7) larger here
+    "layer_type": "joint",       # joint: the paper's layer, x + MLP([x | SA | CA]) with one QKV | sequential:
+                                 # LightGlue's, a self- then a cross-attention block with their own projections
+                                 # (not in the paper; README "A LightGlue start")
     # ablation switches (paper Tables 3-5)
     "group_token": "selection",  # selection | random | learnable
     "pre_attention": True,
@@ -65,6 +68,7 @@ default_conf = {
 SINKHORN_MODES = ("exp", "log")
 CROSS_ATTENTION_MODES = ("flash", "shared")
 INFERENCE_DTYPES = ("auto", *DTYPES)
+LAYER_TYPES = {"joint": MultiLevelAttentionLayer, "sequential": SequentialAttentionLayer}
 
 
 def filter_matches(log_p: torch.Tensor, threshold: float, mask0=None, mask1=None):
@@ -112,6 +116,8 @@ class SAM(nn.Module):
             raise ValueError(f"train_cross_attention must be one of {CROSS_ATTENTION_MODES}, not {conf['train_cross_attention']!r}")
         if conf["inference_dtype"] not in INFERENCE_DTYPES:
             raise ValueError(f"inference_dtype must be one of {tuple(INFERENCE_DTYPES)}, not {conf['inference_dtype']!r}")
+        if conf["layer_type"] not in LAYER_TYPES:
+            raise ValueError(f"layer_type must be one of {tuple(LAYER_TYPES)}, not {conf['layer_type']!r}")
         self.conf = conf
         C, k, H = conf["descriptor_dim"], conf["num_groups"], conf["num_heads"]
         if C % H:
@@ -119,7 +125,8 @@ class SAM(nn.Module):
         self.input_proj = nn.Linear(conf["input_dim"], C) if conf["input_dim"] != C else nn.Identity()
         self.posenc = WavePositionEncoder(C)
         self.group_selection = GroupTokenSelection(C, k, conf["group_token"])
-        self.layers = nn.ModuleList([MultiLevelAttentionLayer(C, H, conf["separate_mlps"]) for _ in range(conf["n_layers"])])
+        layer = LAYER_TYPES[conf["layer_type"]]
+        self.layers = nn.ModuleList([layer(C, H, conf["separate_mlps"]) for _ in range(conf["n_layers"])])
         self.grouping = TokenGrouping(C, k, H, conf["pre_attention"], conf["spatial_mlp"], conf["channel_mlp"],
                                       conf["hard_assignment"], conf["gumbel_tau"])
         self.final_proj = nn.Linear(C, C)
@@ -150,12 +157,8 @@ class SAM(nn.Module):
         per head, so self- and cross-attention start peaked on similar descriptors instead of uniform (README
         "Attention that attends")."""
         C = self.conf["descriptor_dim"]
-        with torch.no_grad():
-            for layer in self.layers:
-                w = nn.init.orthogonal_(torch.empty(C, C)) * gain
-                layer.qkv.weight[:C] = w
-                layer.qkv.weight[C:2 * C] = w
-                layer.qkv.bias[:2 * C] = 0.0
+        for layer in self.layers:
+            layer.init_attention_as_retrieval(nn.init.orthogonal_(torch.empty(C, C)) * gain)
 
     # ---------------------------------------------------------------- helpers
     def _encode(self, image: dict):

@@ -184,6 +184,23 @@ def initial_weights(path, model) -> dict:
     return state
 
 
+def frozen_parameters(model, prefixes: list[str]) -> list[tuple[str, torch.nn.Parameter]]:
+    """Switch off gradients of the parameters whose names start with one of `prefixes` (train.freeze) and return the
+    others, (name, parameter), for the optimizer. A prefix that names no parameter is an error (a typo would
+    otherwise train everything)."""
+    names = [n for n, _ in model.named_parameters()]
+    unknown = [p for p in prefixes if not any(n.startswith(p) for n in names)]
+    if unknown:
+        raise ValueError(f"train.freeze: no model parameter starts with {', '.join(map(repr, unknown))}")
+    trainable = []
+    for n, p in model.named_parameters():
+        if any(n.startswith(prefix) for prefix in prefixes):
+            p.requires_grad_(False)
+        else:
+            trainable.append((n, p))
+    return trainable
+
+
 class Trainer:
     def __init__(self, cfg: dict, out_dir, resume: bool = False, quiet: bool = False, overwrite: bool = False):
         self.out = Path(out_dir)
@@ -233,8 +250,9 @@ class Trainer:
         warmup = int(tc["warmup_steps"] if tc["warmup_steps"] is not None else tc["warmup_epochs"] * spe)
 
         self.model = SAM(cfg["model"]).to(self.device)
-        params_decay = [p for n, p in self.model.named_parameters() if p.ndim >= 2]
-        params_other = [p for n, p in self.model.named_parameters() if p.ndim < 2]
+        trainable = frozen_parameters(self.model, tc.get("freeze") or [])
+        params_decay = [p for n, p in trainable if p.ndim >= 2]
+        params_other = [p for n, p in trainable if p.ndim < 2]
         if tc["optimizer"] not in OPTIMIZERS:
             raise ValueError(f"unknown train.optimizer '{tc['optimizer']}': choose one of {', '.join(OPTIMIZERS)}")
         self.optimizer = OPTIMIZERS[tc["optimizer"]]([{"params": params_decay, "weight_decay": tc["weight_decay"]},
