@@ -31,13 +31,15 @@ def test_weights_record_their_features():
 
 
 def test_graf_standing_against_aliked_mutual_nn_and_lightglue(graf_rows):
-    """The measured standing of the shipped release (r6, README, Results), guarded as such: on graf it has more
-    correct matches than ALIKED mutual NN (306 against 279) at a higher precision (64.3 against 56.7 %), and stays
-    below pretrained LightGlue (323 correct, 69.6 %), with a usable homography (corner error 1.9 px, as LightGlue's).
-    The issue's goal (more correct matches than LightGlue at no lower precision) is not reached."""
+    """The measured standing of the shipped release (r7, the LightGlue start, README "A LightGlue start"), guarded
+    as such: on graf it has more correct matches than pretrained LightGlue at a higher precision (327 of 461, 70.9 %,
+    against 323 of 464, 69.6 %; fp32 and bf16 inference alike on an AMD EPYC), the issue's goal for graf, and far more
+    than ALIKED mutual NN (279, 56.7 %). Four matches are within what rounding or another CPU can move, so LightGlue
+    is held to 2 % of correct matches and 1.5 points of precision; r6 (306, 64.3 %) fails both."""
     sam, nn, lg = graf_rows["sam"], graf_rows["nn-mutual"], graf_rows["lightglue"]
     assert sam["precision"] > nn["precision"] + 5, graf_rows
-    assert sam["correct"] > nn["correct"] and sam["correct"] > 0.9 * lg["correct"], graf_rows
+    assert sam["correct"] > nn["correct"] and sam["correct"] >= 0.98 * lg["correct"], graf_rows
+    assert sam["precision"] >= lg["precision"] - 1.5, graf_rows
     assert sam["corner_error"] < 8.0, graf_rows
 
 
