@@ -22,8 +22,8 @@ def structured_model(seed=0, **kw):
     model = SAM(**{**SMALL, "alpha_init": 30.0, "nn_init": True, "inference_dtype": "float32", **kw}).eval()
     with torch.no_grad():
         for layer in model.layers:
-            for lin in (layer.mlp0[-1], layer.mlp1[-1]):
-                lin.weight.normal_(0, 0.05)
+            for m in layer.mlps:
+                m[-1].weight.normal_(0, 0.05)
         model.posenc.merge[-1].weight.normal_(0, 0.02)
     return model
 
@@ -32,6 +32,19 @@ def reference_of(model):
     ref = copy.deepcopy(model)
     ref.conf = {**model.conf, "fast_inference": False, "sinkhorn_mode": "log"}
     return ref
+
+
+def assert_fast_equals_reference(model, pair_factory, shapes, message=""):
+    """The model's fast path against its reference on a padded batch of random pairs of `shapes` [(M, N), ...]:
+    enough matches to mean something, and the same output. -> (batch, fast output)."""
+    ref = reference_of(model)
+    pairs = [pair_factory(M=m, N=n, dim=32, seed=s, outliers=0.3)[0] for s, (m, n) in enumerate(shapes)]
+    batch = padded_batch(pairs)
+    with torch.inference_mode():
+        fast_out, ref_out = model(batch), ref(batch)
+    assert (ref_out["matches0"] >= 0).sum() > 30, message
+    assert_same_output(fast_out, ref_out, shapes)
+    return batch, fast_out
 
 
 def assert_same_output(fast, ref, sizes=None, atol=1e-3):
@@ -54,15 +67,8 @@ def test_fast_model_equals_reference_on_padded_batch(pair_factory, monkeypatch, 
     per_pair = 4 * 62 * 56  # heads * (M + k) * (N + k) of the padded batch below
     limit = {"shared_exp": 10 ** 9, "flash": 0, "chunked": per_pair}[branch]  # chunked: one pair per chunk
     monkeypatch.setattr(attention, "SHARED_EXP_MAX_ELEMENTS", limit)
-    model = structured_model()
-    ref = reference_of(model)
-    pairs = [pair_factory(M=m, N=n, dim=32, seed=s, outliers=0.3)[0] for s, (m, n) in enumerate([(60, 54), (41, 50), (60, 30)])]
-    batch = padded_batch(pairs)
-    with torch.inference_mode():
-        fast_out, ref_out = model(batch), ref(batch)
-    assert (ref_out["matches0"] >= 0).sum() > 30, "the structured inputs must produce matches"
-    sizes = [(p["image0"]["keypoints"].shape[1], p["image1"]["keypoints"].shape[1]) for p in pairs]
-    assert_same_output(fast_out, ref_out, sizes)
+    assert_fast_equals_reference(structured_model(), pair_factory, [(60, 54), (41, 50), (60, 30)],
+                                 "the structured inputs must produce matches")
 
 
 def test_fast_path_is_used_only_without_autograd(pair_factory, monkeypatch):

@@ -7,8 +7,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from conftest import padded_batch
-from test_fast_paths import assert_same_output, reference_of
+from test_fast_paths import assert_fast_equals_reference, structured_model
 
 from sam import SAM
 from sam.model.encoding import normalize_keypoints
@@ -17,17 +16,6 @@ from sam.model.score import point_scores
 
 SMALL = {"input_dim": 32, "descriptor_dim": 32, "n_layers": 2, "num_heads": 4, "layer_type": "sequential",
          "separate_mlps": False, "rotary": True, "rotary_init_std": 3.0}
-
-
-def sequential_model(seed=0, **kw):
-    """NN-initialised with small random residual branches, so that a wrong layer would show."""
-    torch.manual_seed(seed)
-    model = SAM(**{**SMALL, "alpha_init": 30.0, "nn_init": True, "inference_dtype": "float32", **kw}).eval()
-    with torch.no_grad():
-        for layer in model.layers:
-            for m in layer.mlps:
-                m[-1].weight.normal_(0, 0.05)
-    return model
 
 
 @pytest.fixture(scope="module")
@@ -83,20 +71,12 @@ def test_lightglue_start_refuses_a_config_it_cannot_hold(lightglue):
 
 
 def test_sequential_fast_path_equals_reference(pair_factory):
-    model = sequential_model()
-    ref = reference_of(model)
-    pairs = [pair_factory(M=m, N=n, dim=32, seed=s, outliers=0.3)[0] for s, (m, n) in enumerate([(60, 54), (41, 50)])]
-    batch = padded_batch(pairs)
-    with torch.inference_mode():
-        fast_out, ref_out = model(batch), ref(batch)
-    assert (ref_out["matches0"] >= 0).sum() > 30
-    sizes = [(p["image0"]["keypoints"].shape[1], p["image1"]["keypoints"].shape[1]) for p in pairs]
-    assert_same_output(fast_out, ref_out, sizes)
+    assert_fast_equals_reference(structured_model(**SMALL), pair_factory, [(60, 54), (41, 50)])
 
 
 def test_sequential_layer_treats_both_images_alike():
     torch.manual_seed(0)
-    layer = sequential_model().layers[0]
+    layer = structured_model(**SMALL).layers[0]
     x0, x1 = torch.randn(2, 30, 32), torch.randn(2, 25, 32)
     with torch.no_grad():
         y0, y1 = layer(x0, x1)

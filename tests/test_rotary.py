@@ -7,8 +7,7 @@ from pathlib import Path
 
 import torch
 
-from conftest import padded_batch
-from test_fast_paths import assert_same_output, reference_of, structured_model
+from test_fast_paths import assert_fast_equals_reference, structured_model
 
 from sam import SAM
 from sam.model.encoding import RotaryPositions, apply_rotary
@@ -45,14 +44,7 @@ def test_group_tokens_are_not_rotated():
 
 def test_rotary_model_fast_path_equals_reference(pair_factory):
     model = structured_model(rotary=True, rotary_init_std=3.0)
-    ref = reference_of(model)
-    pairs = [pair_factory(M=m, N=n, dim=32, seed=s, outliers=0.3)[0] for s, (m, n) in enumerate([(60, 54), (41, 50)])]
-    batch = padded_batch(pairs)
-    with torch.inference_mode():
-        fast_out, ref_out = model(batch), ref(batch)
-    assert (ref_out["matches0"] >= 0).sum() > 30
-    sizes = [(p["image0"]["keypoints"].shape[1], p["image1"]["keypoints"].shape[1]) for p in pairs]
-    assert_same_output(fast_out, ref_out, sizes)
+    batch, fast_out = assert_fast_equals_reference(model, pair_factory, [(60, 54), (41, 50)])
     # the switch changes the model: the same weights without the rotation give another assignment
     plain = copy.deepcopy(model)
     plain.rotary = None

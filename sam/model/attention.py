@@ -173,6 +173,15 @@ def self_attention(q, k, v, mask=None, rope=None):
     return sdpa(q, k, v, attn_mask=attn_mask)
 
 
+def set_queries_and_keys(qkv: nn.Linear, w: torch.Tensor) -> None:
+    """In a packed [Q; K; V] projection (C -> 3C), queries and keys become `w` [C, C] with zero bias; V unchanged."""
+    C = w.shape[0]
+    with torch.no_grad():
+        qkv.weight[:C] = w
+        qkv.weight[C:2 * C] = w
+        qkv.bias[:2 * C] = 0.0
+
+
 class MultiLevelAttentionLayer(nn.Module):
     """One layer: x <- x + MLP([x | SA | CA]) for both images (MLP_s and MLP_t, separate by default).
     With separate_mlps=False both images go through `mlp0` (no `mlp1` module: one set of weights to save), and
@@ -195,11 +204,7 @@ class MultiLevelAttentionLayer(nn.Module):
 
     def init_attention_as_retrieval(self, w: torch.Tensor) -> None:
         """Q = K = `w` (see SAM.conf qk_init_gain); V unchanged."""
-        C = w.shape[0]
-        with torch.no_grad():
-            self.qkv.weight[:C] = w
-            self.qkv.weight[C:2 * C] = w
-            self.qkv.bias[:2 * C] = 0.0
+        set_queries_and_keys(self.qkv, w)
 
     def _qkv(self, x):
         return [split_heads(t, self.heads) for t in self.qkv(x).chunk(3, dim=-1)]
@@ -295,11 +300,8 @@ class SequentialAttentionLayer(nn.Module):
 
     def init_attention_as_retrieval(self, w: torch.Tensor) -> None:
         """Queries and keys of both blocks start as `w` (see SAM.conf qk_init_gain)."""
-        C = w.shape[0]
+        set_queries_and_keys(self.self_qkv, w)
         with torch.no_grad():
-            self.self_qkv.weight[:C] = w
-            self.self_qkv.weight[C:2 * C] = w
-            self.self_qkv.bias[:2 * C] = 0.0
             self.cross_qk.weight.copy_(w)
             self.cross_qk.bias.zero_()
 

@@ -184,7 +184,7 @@ def initial_weights(path, model) -> dict:
     return state
 
 
-def frozen_parameters(model, prefixes: list[str]) -> list[tuple[str, torch.nn.Parameter]]:
+def freeze_parameters(model, prefixes: list[str]) -> list[tuple[str, torch.nn.Parameter]]:
     """Switch off gradients of the parameters whose names start with one of `prefixes` (train.freeze) and return the
     others, (name, parameter), for the optimizer. A prefix that names no parameter is an error (a typo would
     otherwise train everything)."""
@@ -250,7 +250,7 @@ class Trainer:
         warmup = int(tc["warmup_steps"] if tc["warmup_steps"] is not None else tc["warmup_epochs"] * spe)
 
         self.model = SAM(cfg["model"]).to(self.device)
-        trainable = frozen_parameters(self.model, tc.get("freeze") or [])
+        trainable = freeze_parameters(self.model, tc.get("freeze") or [])
         params_decay = [p for n, p in trainable if p.ndim >= 2]
         params_other = [p for n, p in trainable if p.ndim < 2]
         if tc["optimizer"] not in OPTIMIZERS:
