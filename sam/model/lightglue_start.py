@@ -59,7 +59,20 @@ def lightglue_state_to_sam(lg: dict, sam_state: dict, n_layers: int, heads: int)
         _ffn(out, f"{p}.cross_mlp0", lg, f"{c}.ffn")
     last = f"log_assignment.{n_layers - 1}.final_proj"
     out["final_proj.weight"], out["final_proj.bias"] = lg[f"{last}.weight"], lg[f"{last}.bias"]
+    if "adaptive.token_confidence.0.weight" in sam_state:
+        out.update(adaptive_heads_state(lg, n_layers))
     return {k: v.clone() for k, v in out.items()}
+
+
+def adaptive_heads_state(lg: dict, n_layers: int) -> dict:
+    """LightGlue's token-confidence and matchability heads of layers 0 .. L-2 under SAM's names (`SAM.adaptive`,
+    sam.model.adaptive): SAM's tokens after each layer are LightGlue's, so its heads apply as they are."""
+    out = {}
+    for i in range(n_layers - 1):
+        for name, lg_name in ((f"token_confidence.{i}", f"token_confidence.{i}.token.0"),
+                              (f"matchability.{i}", f"log_assignment.{i}.matchability")):
+            out[f"adaptive.{name}.weight"], out[f"adaptive.{name}.bias"] = lg[f"{lg_name}.weight"], lg[f"{lg_name}.bias"]
+    return out
 
 
 def sam_from_lightglue(lightglue, dustbin: float, seed: int = 0, **conf) -> SAM:

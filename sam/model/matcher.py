@@ -12,6 +12,7 @@ import torch
 from torch import nn
 
 from ..precision import DTYPES, autocast_dtype
+from .adaptive import ActiveTokens, AdaptiveHeads, confidence_threshold, points_to_keep, should_stop
 from .attention import MultiLevelAttentionLayer, SequentialAttentionLayer
 from .encoding import RotaryPositions, WavePositionEncoder, normalize_keypoints
 from .grouping import GroupTokenSelection, TokenGrouping
@@ -44,6 +45,10 @@ default_conf = {
     "layer_type": "joint",       # joint: the paper's layer, x + MLP([x | SA | CA]) with one QKV | sequential:
                                  # LightGlue's, a self- then a cross-attention block with their own projections
                                  # (not in the paper; README "A LightGlue start")
+    # adaptive inference (LightGlue's early stopping and point pruning, sam.model.adaptive; not in the paper)
+    "adaptive_heads": False,     # the per-layer token-confidence and matchability heads (copied from LightGlue)
+    "depth_confidence": -1.0,    # > 0: stop once this fraction of keypoints is confident (LightGlue: 0.95); -1 off
+    "width_confidence": -1.0,    # > 0: prune confident keypoints of matchability < 1 - this (LightGlue: 0.99), batch 1
     # ablation switches (paper Tables 3-5)
     "group_token": "selection",  # selection | random | learnable
     "pre_attention": True,
@@ -118,6 +123,10 @@ class SAM(nn.Module):
             raise ValueError(f"inference_dtype must be one of {tuple(INFERENCE_DTYPES)}, not {conf['inference_dtype']!r}")
         if conf["layer_type"] not in LAYER_TYPES:
             raise ValueError(f"layer_type must be one of {tuple(LAYER_TYPES)}, not {conf['layer_type']!r}")
+        if (conf["depth_confidence"] > 0 or conf["width_confidence"] > 0) and not conf["adaptive_heads"]:
+            raise ValueError("depth_confidence / width_confidence need adaptive_heads (weights with LightGlue's heads)")
+        if conf["width_confidence"] > 0 and conf["bidirectional"]:
+            raise ValueError("width_confidence (point pruning) and bidirectional cannot be combined")
         self.conf = conf
         C, k, H = conf["descriptor_dim"], conf["num_groups"], conf["num_heads"]
         if C % H:
@@ -140,6 +149,7 @@ class SAM(nn.Module):
             self._init_attention_as_retrieval(conf["qk_init_gain"])
         # drawn last, so that every other tensor is what the same seed gives without it (a clean comparison)
         self.rotary = RotaryPositions(C // H, conf["rotary_init_std"]) if conf["rotary"] else None
+        self.adaptive = AdaptiveHeads(C, conf["n_layers"]) if conf["adaptive_heads"] else None
 
     def _init_as_nearest_neighbour(self):
         """Residual branches start at zero and projections orthogonal, so S^f starts as the descriptor
@@ -194,7 +204,8 @@ class SAM(nn.Module):
             image_size [B, 2] (W, H) (optional) · mask [B, M] bool, True = real keypoint (optional).
         Returns matches0 [B, M] / matches1 [B, N] (-1 unmatched), matching_scores0/1,
             log_assignment [B, M+1, N+1], group_probs0 [B, M, k] / group_probs1, groups0 [B, M] / groups1,
-            log_group_probs0/1 (for the loss), group_tokens0/1 [B, k, C].
+            log_group_probs0/1 (for the loss), group_tokens0/1 [B, k, C], stop (layers run: fewer with
+            depth_confidence), kept0 [B, M] / kept1 [B, N] (with width_confidence on one pair: not pruned).
         """
         inference = not self.training and not torch.is_grad_enabled()
         fast = inference and self.conf["fast_inference"]
@@ -211,6 +222,9 @@ class SAM(nn.Module):
                 reverse, _ = self._network({"image0": data["image1"], "image1": data["image0"]}, fast)
                 scores = 0.5 * (scores + reverse.transpose(1, 2))
         mask0, mask1 = data["image0"].get("mask"), data["image1"].get("mask")
+        if "kept0" in parts:  # pruned keypoints take no part in the assignment: unmatched
+            mask0 = parts["kept0"] if mask0 is None else mask0 & parts["kept0"]
+            mask1 = parts["kept1"] if mask1 is None else mask1 & parts["kept1"]
         iters = self.conf["sinkhorn_iterations"]
         if self.training and self.conf["train_sinkhorn_iterations"]:
             iters = self.conf["train_sinkhorn_iterations"]
@@ -238,10 +252,18 @@ class SAM(nn.Module):
         x0, x1 = torch.cat([f0, g0], 1), torch.cat([f1, g1], 1)
         tmask0, tmask1 = self._token_mask(mask0, B, k, f0.device), self._token_mask(mask1, B, k, f1.device)
         flash_cross = torch.is_grad_enabled() and self.conf["train_cross_attention"] == "flash"
-        for layer in self.layers:
-            x0, x1 = layer(x0, x1, tmask0, tmask1, fast=fast, flash_cross=flash_cross, rope0=rope0, rope1=rope1)
-        f0, g0 = x0[:, :M], x0[:, M:]
-        f1, g1 = x1[:, :N], x1[:, N:]
+        adaptive = fast and self.adaptive is not None and max(self.conf["depth_confidence"], self.conf["width_confidence"]) > 0
+        extra = {"stop": len(self.layers)}  # layers run
+        if adaptive:
+            f0, g0, f1, g1, extra = self._adaptive_layers(x0, x1, tmask0, tmask1, rope0, rope1, M, N)
+            if "kept0" in extra:  # pruned keypoints do not shape the groups either
+                mask0 = extra["kept0"] if mask0 is None else mask0 & extra["kept0"]
+                mask1 = extra["kept1"] if mask1 is None else mask1 & extra["kept1"]
+        else:
+            for layer in self.layers:
+                x0, x1 = layer(x0, x1, tmask0, tmask1, fast=fast, flash_cross=flash_cross, rope0=rope0, rope1=rope1)
+            f0, g0 = x0[:, :M], x0[:, M:]
+            f1, g1 = x1[:, :N], x1[:, N:]
         g0, probs0, logp0, _ = self.grouping(f0, g0, mask0)
         g1, probs1, logp1, _ = self.grouping(f1, g1, mask1)
 
@@ -260,8 +282,42 @@ class SAM(nn.Module):
             "log_group_probs0": logp0, "log_group_probs1": logp1,
             "groups0": probs0.argmax(-1) if M else torch.zeros(B, 0, dtype=torch.long, device=f0.device),
             "groups1": probs1.argmax(-1) if N else torch.zeros(B, 0, dtype=torch.long, device=f1.device),
-            "group_tokens0": g0, "group_tokens1": g1,
+            "group_tokens0": g0, "group_tokens1": g1, **extra,
         }
+
+    def _adaptive_layers(self, x0, x1, tmask0, tmask1, rope0, rope1, M: int, N: int):
+        """The layers with early stopping and point pruning (sam.model.adaptive), inference fast path only.
+        x0 [B, M + k, C], x1 [B, N + k, C] -> image tokens f0 [B, M, C], group tokens g0 [B, k, C], f1, g1 and
+        {"stop": layers run, "kept0" [B, M] / "kept1" [B, N] bool: not pruned (with pruning on, batch 1)}."""
+        depth, width = self.conf["depth_confidence"], self.conf["width_confidence"]
+        n_layers = len(self.layers)
+        prune = width > 0 and x0.shape[0] == 1
+        active0, active1 = (ActiveTokens(x0, M), ActiveTokens(x1, N)) if prune else (None, None)
+        m, n = M, N
+        for i, layer in enumerate(self.layers):
+            x0, x1 = layer(x0, x1, tmask0, tmask1, fast=True, rope0=rope0, rope1=rope1)
+            if i == n_layers - 1 or m == 0 or n == 0:
+                break
+            threshold = confidence_threshold(i, n_layers)
+            c0, c1 = self.adaptive.confidence(i, x0[:, :m]), self.adaptive.confidence(i, x1[:, :n])
+            valid0, valid1 = (None if t is None else t[:, :c] for t, c in ((tmask0, m), (tmask1, n)))
+            if depth > 0 and should_stop(c0, c1, threshold, depth, valid0, valid1):
+                break
+            if prune:
+                keep0 = points_to_keep(c0, self.adaptive.matchable(i, x0[:, :m]), threshold, width)[0]
+                keep1 = points_to_keep(c1, self.adaptive.matchable(i, x1[:, :n]), threshold, width)[0]
+                if not keep0.all():
+                    x0, tmask0, rope0 = active0.prune(x0, keep0, tmask0, rope0)
+                if not keep1.all():
+                    x1, tmask1, rope1 = active1.prune(x1, keep1, tmask1, rope1)
+                m, n = len(active0.index), len(active1.index)
+        extra = {"stop": i + 1}
+        if prune:
+            f0, g0, extra["kept0"] = active0.finish(x0)
+            f1, g1, extra["kept1"] = active1.finish(x1)
+        else:
+            f0, g0, f1, g1 = x0[:, :M], x0[:, M:], x1[:, :N], x1[:, N:]
+        return f0, g0, f1, g1, extra
 
     def loss(self, pred: dict, data: dict) -> dict:
         """Loss_m + lambda_g Loss_g per pair. data: gt_matches0 [B, M], gt_matches1 [B, N]

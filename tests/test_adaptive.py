@@ -1,0 +1,165 @@
+"""Adaptive depth and width at inference (sam.model.adaptive): the copied heads give pretrained LightGlue's own
+confidences, heads that never fire leave the output exactly as without them, a pruned keypoint is never matched and
+the output keeps its full size, early stopping runs fewer layers, and configs that cannot work are one clear error."""
+import pytest
+import torch
+
+from test_fast_paths import structured_model
+from test_lightglue_start import SMALL, _random_image
+
+from sam import SAM
+from sam.model.adaptive import confidence_threshold, points_to_keep, should_stop
+from sam.model.encoding import normalize_keypoints
+
+ADAPTIVE = {**SMALL, "n_layers": 4, "adaptive_heads": True}
+
+
+def _heads_set(model, confidence_bias: float, matchability_bias: float):
+    """Heads with zero weights: every keypoint gets sigmoid(bias) as confidence and matchability."""
+    with torch.no_grad():
+        for lin in [*model.adaptive.token_confidence, *model.adaptive.matchability]:
+            lin.weight.zero_()
+        for lin in model.adaptive.token_confidence:
+            lin.bias.fill_(confidence_bias)
+        for lin in model.adaptive.matchability:
+            lin.bias.fill_(matchability_bias)
+    return model
+
+
+def _with(model, **conf):
+    model.conf = {**model.conf, **conf}
+    return model
+
+
+def test_confidence_threshold_and_rules_are_lightglues():
+    assert confidence_threshold(0, 9) == pytest.approx(0.9)
+    assert confidence_threshold(8, 9) == pytest.approx(0.8 + 0.1 * torch.exp(torch.tensor(-32 / 9)).item())
+    c = torch.tensor([[0.95, 0.95, 0.5]])
+    assert not should_stop(c, c, 0.9, 0.95) and should_stop(c[:, :2], c[:, :2], 0.9, 0.95)
+    # padded keypoints do not count
+    assert should_stop(c, c, 0.9, 0.95, torch.tensor([[True, True, False]]), torch.tensor([[True, True, False]]))
+    keep = points_to_keep(torch.tensor([0.95, 0.95, 0.5]), torch.tensor([0.001, 0.5, 0.001]), 0.9, 0.99)
+    assert keep.tolist() == [False, True, True]  # confident and unmatchable; matchable; not confident
+
+
+def test_heads_that_never_fire_change_nothing(pair_factory):
+    """Nobody confident: no early stop and (low confidence is never pruned) no pruning: the same output as the model
+    without heads, on one pair and on a padded batch."""
+    plain = structured_model(**{**SMALL, "n_layers": 4})
+    model = _heads_set(structured_model(**ADAPTIVE, depth_confidence=0.95, width_confidence=0.99), -20.0, -20.0)
+    model.load_state_dict({**model.state_dict(), **plain.state_dict()})
+    data = pair_factory(M=60, N=50, dim=32, seed=3, outliers=0.3)[0]
+    with torch.inference_mode():
+        a, b = model(data), plain(data)
+    assert a["stop"] == 4 and bool(a["kept0"].all()) and bool(a["kept1"].all())
+    assert torch.equal(a["matches0"], b["matches0"]) and (b["matches0"] >= 0).sum() > 20
+    assert torch.allclose(a["log_assignment"], b["log_assignment"], atol=1e-5)
+
+
+def test_everyone_confident_stops_after_the_first_layer(pair_factory):
+    model = _heads_set(structured_model(**ADAPTIVE, depth_confidence=0.95), 20.0, 20.0)
+    data = pair_factory(M=40, N=40, dim=32, seed=1)[0]
+    with torch.inference_mode():
+        out = model(data)
+        ran = _with(model, depth_confidence=-1.0)(data)
+    assert out["stop"] == 1 and ran["stop"] == 4
+    assert not torch.allclose(out["log_assignment"], ran["log_assignment"])  # three layers fewer
+
+
+def test_pruned_keypoints_are_unmatched_and_outputs_keep_their_size(pair_factory, monkeypatch):
+    """Everyone confident; after layer 1 the matchability head calls the second half of image 0's keypoints
+    unmatchable: they leave the layers, are never matched, and every output keeps its full size."""
+    model = _heads_set(structured_model(**ADAPTIVE, width_confidence=0.99), 20.0, 20.0)
+    data = pair_factory(M=60, N=50, dim=32, seed=2, outliers=0.2)[0]
+    first_half = torch.arange(60) < 30
+
+    def matchable(layer, f):  # image 0 at full size (layer 1): by half; everything else: matchable
+        return torch.where(first_half, 1.0, 0.0)[None] if f.shape[1] == 60 else torch.ones(f.shape[:2])
+
+    monkeypatch.setattr(model.adaptive, "matchable", matchable)
+    with torch.inference_mode():
+        out = model(data)
+    assert out["matches0"].shape == (1, 60) and out["log_assignment"].shape == (1, 61, 51)
+    assert out["stop"] == 4 and out["kept0"][0].tolist() == first_half.tolist() and bool(out["kept1"].all())
+    assert bool((out["matches0"][0, ~first_half] == -1).all())
+    m1 = out["matches1"][0]
+    assert bool(first_half[m1[m1 >= 0]].all())  # image 1 is matched only to kept keypoints
+    assert (out["matches0"][0, first_half] >= 0).sum() > 10
+
+
+def test_pruning_is_skipped_on_batches(pair_factory):
+    """Point pruning cuts tokens per pair (LightGlue's batch-1 rule): a batch runs every keypoint, unchanged."""
+    model = _heads_set(structured_model(**ADAPTIVE, width_confidence=0.99), 20.0, -20.0)
+    data = pair_factory(B=2, M=30, N=30, dim=32, seed=4)[0]
+    with torch.inference_mode():
+        out = model(data)
+        off = _with(model, width_confidence=-1.0)(data)
+    assert "kept0" not in out and torch.equal(out["matches0"], off["matches0"])
+
+
+def test_adaptive_configs_that_cannot_work_are_one_clear_error():
+    with pytest.raises(ValueError, match="need adaptive_heads"):
+        SAM(**SMALL, depth_confidence=0.95)
+    with pytest.raises(ValueError, match="cannot be combined"):
+        SAM(**SMALL, adaptive_heads=True, width_confidence=0.99, bidirectional=True)
+
+
+def test_copied_heads_give_lightglues_confidences():
+    """SAM's transformer on the transplanted weights (no group tokens): after every layer the copied heads give
+    pretrained LightGlue's token confidence and matchability on the same keypoints."""
+    import kornia.feature.lightglue as klg
+
+    from sam.model.lightglue_start import sam_from_lightglue
+    from sam.peers import load_lightglue
+
+    lightglue = load_lightglue("lightglue", adaptive=False)
+    sam = sam_from_lightglue(lightglue, dustbin=5.0, adaptive_heads=True).eval()
+    a, b = _random_image(1, 150, 128, 0), _random_image(1, 130, 128, 1)
+    with torch.inference_mode():
+        x0, x1 = lightglue.input_proj(a["descriptors"]), lightglue.input_proj(b["descriptors"])
+        e0 = lightglue.posenc(klg.normalize_keypoints(a["keypoints"], a["image_size"]))
+        e1 = lightglue.posenc(klg.normalize_keypoints(b["keypoints"], b["image_size"]))
+        n0, n1 = (normalize_keypoints(i["keypoints"], i["image_size"], 0.7) for i in (a, b))
+        f0 = sam.posenc(sam.input_proj(a["descriptors"]), n0, torch.ones(1, 150))
+        f1 = sam.posenc(sam.input_proj(b["descriptors"]), n1, torch.ones(1, 130))
+        r0, r1 = sam.rotary(n0, 0), sam.rotary(n1, 0)
+        for i in range(len(sam.layers) - 1):
+            x0, x1 = lightglue.transformers[i](x0, x1, e0, e1)
+            f0, f1 = sam.layers[i](f0, f1, fast=True, rope0=r0, rope1=r1)
+            t0, t1 = lightglue.token_confidence[i](x0, x1)
+            assert torch.allclose(sam.adaptive.confidence(i, f0), t0, atol=1e-3)
+            assert torch.allclose(sam.adaptive.confidence(i, f1), t1, atol=1e-3)
+            assert torch.allclose(sam.adaptive.matchable(i, f0), lightglue.log_assignment[i].get_matchability(x0),
+                                  atol=1e-3)
+        assert t0.std() > 0.01  # trained heads, not a constant
+
+
+def test_adaptive_heads_tool_adds_lightglues_heads_and_refuses_other_models(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from sam.model import load_sam
+    from sam.peers import load_lightglue
+
+    root = Path(__file__).resolve().parents[1]
+    tool, start = root / "tools" / "adaptive_heads.py", tmp_path / "start.safetensors"
+    r = subprocess.run([sys.executable, str(root / "tools" / "lightglue_start.py"), "--dustbin", "7", "--out", str(start)],
+                       capture_output=True, text=True, cwd=root)
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "adaptive.safetensors"
+    r = subprocess.run([sys.executable, str(tool), "--weights", str(start), "--out", str(out), "--depth-confidence", "0.9"],
+                       capture_output=True, text=True, cwd=root)
+    assert r.returncode == 0, r.stderr
+    model, meta = load_sam(out)
+    before = load_sam(start)[0].state_dict()
+    lg = load_lightglue("lightglue", adaptive=False).state_dict()
+    assert model.conf["adaptive_heads"] and model.conf["width_confidence"] == 0.99 and model.conf["depth_confidence"] == 0.9
+    assert meta["features"] == "aliked" and meta["lightglue_start"]["dustbin"] == 7.0
+    assert torch.equal(model.adaptive.matchability[3].weight, lg["log_assignment.3.matchability.weight"])
+    assert torch.equal(model.adaptive.token_confidence[7].bias, lg["token_confidence.7.token.0.bias"])
+    assert all(torch.equal(v, model.state_dict()[k]) for k, v in before.items())
+    r = subprocess.run([sys.executable, str(tool), "--weights", str(root / "weights" / "sam_sift.safetensors"),
+                        "--out", str(tmp_path / "no.safetensors")], capture_output=True, text=True, cwd=root)
+    assert r.returncode != 0 and "not a LightGlue start" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "no.safetensors").exists()
