@@ -87,14 +87,28 @@ def test_pruned_keypoints_are_unmatched_and_outputs_keep_their_size(pair_factory
     assert (out["matches0"][0, first_half] >= 0).sum() > 10
 
 
-def test_pruning_is_skipped_on_batches(pair_factory):
-    """Point pruning cuts tokens per pair (LightGlue's batch-1 rule): a batch runs every keypoint, unchanged."""
-    model = _heads_set(structured_model(**ADAPTIVE, width_confidence=0.99), 20.0, -20.0)
-    data = pair_factory(B=2, M=30, N=30, dim=32, seed=4)[0]
+def test_a_pair_gets_the_same_pruning_and_matches_in_a_batch_as_alone(pair_factory):
+    """One pair cuts pruned tokens out of the layers, a batch masks them: the same keypoints pruned, the same
+    matches, on a padded batch of pairs of different sizes."""
+    from conftest import padded_batch
+
+    torch.manual_seed(0)
+    model = _heads_set(structured_model(**ADAPTIVE, width_confidence=0.9), 20.0, 0.0)
+    with torch.no_grad():  # matchability read from the tokens, so that each keypoint gets its own
+        for lin in model.adaptive.matchability:
+            lin.weight.normal_(0, 0.5)
+    shapes = [(50, 44), (36, 50)]
+    pairs = [pair_factory(M=m, N=n, dim=32, seed=s, outliers=0.3)[0] for s, (m, n) in enumerate(shapes)]
     with torch.inference_mode():
-        out = model(data)
-        off = _with(model, width_confidence=-1.0)(data)
-    assert "kept0" not in out and torch.equal(out["matches0"], off["matches0"])
+        alone = [model(p) for p in pairs]
+        batch = model(padded_batch(pairs))
+    pruned = 0
+    for b, ((m, n), one) in enumerate(zip(shapes, alone)):
+        assert torch.equal(batch["kept0"][b, :m], one["kept0"][0]) and torch.equal(batch["kept1"][b, :n], one["kept1"][0])
+        assert torch.equal(batch["matches0"][b, :m], one["matches0"][0])
+        pruned += int((~one["kept0"]).sum() + (~one["kept1"]).sum())
+        assert (one["matches0"] >= 0).sum() > 10
+    assert pruned > 10  # the test prunes
 
 
 def test_adaptive_configs_that_cannot_work_are_one_clear_error():
@@ -134,7 +148,7 @@ def test_copied_heads_give_lightglues_confidences():
         assert t0.std() > 0.01  # trained heads, not a constant
 
 
-def test_adaptive_heads_tool_adds_lightglues_heads_and_refuses_other_models(tmp_path):
+def test_release_with_width_confidence_adds_lightglues_heads_and_refuses_other_models(tmp_path):
     import subprocess
     import sys
     from pathlib import Path
@@ -143,13 +157,14 @@ def test_adaptive_heads_tool_adds_lightglues_heads_and_refuses_other_models(tmp_
     from sam.peers import load_lightglue
 
     root = Path(__file__).resolve().parents[1]
-    tool, start = root / "tools" / "adaptive_heads.py", tmp_path / "start.safetensors"
+    tool, start = root / "tools" / "release_weights.py", tmp_path / "start.safetensors"
     r = subprocess.run([sys.executable, str(root / "tools" / "lightglue_start.py"), "--dustbin", "7", "--out", str(start)],
                        capture_output=True, text=True, cwd=root)
     assert r.returncode == 0, r.stderr
+    release = ["--match-threshold", "0.2", "--threshold-from", "test", "--recipe", "test", "--data", "test"]
     out = tmp_path / "adaptive.safetensors"
-    r = subprocess.run([sys.executable, str(tool), "--weights", str(start), "--out", str(out), "--depth-confidence", "0.9"],
-                       capture_output=True, text=True, cwd=root)
+    r = subprocess.run([sys.executable, str(tool), str(start), "--out", str(out), "--width-confidence", "0.99",
+                        "--depth-confidence", "0.9", *release], capture_output=True, text=True, cwd=root)
     assert r.returncode == 0, r.stderr
     model, meta = load_sam(out)
     before = load_sam(start)[0].state_dict()
@@ -159,7 +174,8 @@ def test_adaptive_heads_tool_adds_lightglues_heads_and_refuses_other_models(tmp_
     assert torch.equal(model.adaptive.matchability[3].weight, lg["log_assignment.3.matchability.weight"])
     assert torch.equal(model.adaptive.token_confidence[7].bias, lg["token_confidence.7.token.0.bias"])
     assert all(torch.equal(v, model.state_dict()[k]) for k, v in before.items())
-    r = subprocess.run([sys.executable, str(tool), "--weights", str(root / "weights" / "sam_sift.safetensors"),
-                        "--out", str(tmp_path / "no.safetensors")], capture_output=True, text=True, cwd=root)
+    r = subprocess.run([sys.executable, str(tool), str(root / "weights" / "sam_sift.safetensors"), "--out",
+                        str(tmp_path / "no.safetensors"), "--width-confidence", "0.99", *release],
+                       capture_output=True, text=True, cwd=root)
     assert r.returncode != 0 and "not a LightGlue start" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "no.safetensors").exists()

@@ -6,6 +6,10 @@ metadata. A checkpoint's features are read from the run's training data (config 
     python tools/release_weights.py runs/cpu_ft/model.safetensors [--average-with runs/stage1/model.safetensors] \
         --out weights/sam_sift.safetensors --match-threshold 0.2 --threshold-from "val sweep (tools/eval_shipped.sh)" \
         --recipe "configs/cpu.yaml + ..." --data "..."
+
+--width-confidence W (a LightGlue start only) adds LightGlue-ALIKED's token-confidence and matchability heads and
+prunes points at inference (sam.model.adaptive, README "Adaptive inference"); --depth-confidence turns on early
+stopping too (off by default: SAM's head is trained on the last layer's tokens only).
 """
 from __future__ import annotations
 
@@ -16,6 +20,7 @@ from pathlib import Path
 
 from sam.io.weights import save_weights
 from sam.model import load_sam
+from sam.model.lightglue_start import with_adaptive_heads
 from sam.train.checkpoint import is_checkpoint, load_checkpoint
 
 
@@ -45,6 +50,9 @@ def main():
     ap.add_argument("--threshold-from", required=True, help="how θ was chosen (never on test pairs)")
     ap.add_argument("--recipe", required=True)
     ap.add_argument("--data", required=True)
+    ap.add_argument("--width-confidence", type=float, default=None,
+                    help="add LightGlue's adaptive heads and prune points at inference (LightGlue: 0.99)")
+    ap.add_argument("--depth-confidence", type=float, default=-1.0, help="with --width-confidence: early stopping (-1 off)")
     ap.add_argument("--bidirectional", action="store_true", help="score both image orders at inference (model.bidirectional)")
     a = ap.parse_args()
     model, meta = load_any(a.weights, a.match_threshold)
@@ -55,6 +63,11 @@ def main():
                                for k, v in states[0].items()})
     if a.bidirectional:
         model.conf["bidirectional"] = True
+    if a.width_confidence is not None:
+        try:
+            model = with_adaptive_heads(model, a.depth_confidence, a.width_confidence)
+        except ValueError as e:
+            raise SystemExit(f"error: {a.weights}: {e}") from None
     extra = {k: v for k, v in meta.items() if k not in ("format", "config")}
     extra.update(recipe=a.recipe, data=a.data, match_threshold_from=a.threshold_from)
     if a.average_with:

@@ -60,27 +60,43 @@ class AdaptiveHeads(nn.Module):
 
 
 class ActiveTokens:
-    """The image tokens of one image still in the layers (width pruning): their indices among the M keypoints and
-    the latest features of all M, so that a pruned keypoint keeps the features it left with."""
+    """The image tokens of one image still in the layers (width pruning). One pair (batch 1): pruned tokens are cut
+    out of the layers, which is where the time goes, and keep the features they left with. A batch: pruned tokens
+    are masked instead (no longer attended to, left out of grouping and the assignment), so that a pair gets the
+    same matches in a batch as alone, up to float rounding."""
 
     def __init__(self, x: torch.Tensor, num_points: int):
+        B = x.shape[0]
+        self.cut = B == 1
         self.index = torch.arange(num_points, device=x.device)
-        self.features = x[:, :num_points].clone()
+        self.features = x[:, :num_points].clone() if self.cut else None
+        self.kept = torch.ones(B, num_points, dtype=torch.bool, device=x.device)
 
     def prune(self, x: torch.Tensor, keep: torch.Tensor, mask, rope):
-        """x [1, m + k, C] tokens (m active image tokens, k group tokens), keep [m] bool -> the kept tokens, with the
-        token mask [1, m + k] and rope (cos, sin) [1, 1, m + k, D] cut alike."""
+        """x [B, m + k, C] tokens (m active image tokens, k group tokens), keep [B, m] bool -> (tokens, token mask
+        [B, m' + k], rope (cos, sin) [B, 1, m' + k, D]) without the pruned ones."""
         m = len(self.index)
+        if not self.cut:
+            self.kept &= keep
+            tokens = torch.cat([keep, keep.new_ones(keep.shape[0], x.shape[1] - m)], 1)
+            return x, tokens if mask is None else mask & tokens, rope
+        keep = keep[0]
         self.features[:, self.index] = x[:, :m]
         rows = torch.cat([keep.nonzero()[:, 0], torch.arange(m, x.shape[1], device=x.device)])
         self.index = self.index[keep]
+        self.kept[:] = False
+        self.kept[:, self.index] = True
         cut_rope = None if rope is None else tuple(r.index_select(2, rows) for r in rope)
         return x.index_select(1, rows), None if mask is None else mask.index_select(1, rows), cut_rope
 
+    def active(self, x: torch.Tensor) -> torch.Tensor:
+        """The active image tokens of x [B, m + k, C]: [B, m, C]."""
+        return x[:, :len(self.index)]
+
     def finish(self, x: torch.Tensor):
-        """x [1, m + k, C] after the last layer run -> (image tokens [1, M, C], group tokens [1, k, C], kept [1, M])."""
+        """x [B, m + k, C] after the last layer run -> (image tokens [B, M, C], group tokens [B, k, C], kept [B, M])."""
         m = len(self.index)
-        self.features[:, self.index] = x[:, :m]
-        kept = torch.zeros(self.features.shape[:2], dtype=torch.bool, device=x.device)
-        kept[:, self.index] = True
-        return self.features, x[:, m:], kept
+        if self.cut:
+            self.features[:, self.index] = x[:, :m]
+            return self.features, x[:, m:], self.kept
+        return x[:, :m], x[:, m:], self.kept

@@ -88,3 +88,20 @@ def sam_from_lightglue(lightglue, dustbin: float, seed: int = 0, **conf) -> SAM:
     state = lightglue_state_to_sam(lightglue.state_dict(), model.state_dict(), conf["n_layers"], conf["num_heads"])
     model.load_state_dict(state)
     return model
+
+
+def with_adaptive_heads(model: SAM, depth_confidence: float = -1.0, width_confidence: float = 0.99) -> SAM:
+    """`model` (a LightGlue start or what was fine-tuned from it) as a new SAM with LightGlue-ALIKED's token-confidence
+    and matchability heads (sam.model.adaptive) and the given depth / width confidences (-1: off); every other tensor
+    is kept. ValueError for a model whose transformer is not LightGlue's."""
+    from ..peers import load_lightglue
+
+    if model.conf["layer_type"] != "sequential":
+        raise ValueError(f"not a LightGlue start (layer_type {model.conf['layer_type']}): LightGlue's heads fit only "
+                         "LightGlue's transformer")
+    conf = {**model.conf, "adaptive_heads": True, "depth_confidence": float(depth_confidence),
+            "width_confidence": float(width_confidence)}
+    out = SAM(conf)
+    heads = adaptive_heads_state(load_lightglue("lightglue", adaptive=False).state_dict(), conf["n_layers"])
+    out.load_state_dict({**model.state_dict(), **heads})
+    return out.train(model.training)

@@ -288,36 +288,31 @@ class SAM(nn.Module):
     def _adaptive_layers(self, x0, x1, tmask0, tmask1, rope0, rope1, M: int, N: int):
         """The layers with early stopping and point pruning (sam.model.adaptive), inference fast path only.
         x0 [B, M + k, C], x1 [B, N + k, C] -> image tokens f0 [B, M, C], group tokens g0 [B, k, C], f1, g1 and
-        {"stop": layers run, "kept0" [B, M] / "kept1" [B, N] bool: not pruned (with pruning on, batch 1)}."""
+        {"stop": layers run, "kept0" [B, M] / "kept1" [B, N] bool: not pruned (with width_confidence on)}."""
         depth, width = self.conf["depth_confidence"], self.conf["width_confidence"]
         n_layers = len(self.layers)
-        prune = width > 0 and x0.shape[0] == 1
-        active0, active1 = (ActiveTokens(x0, M), ActiveTokens(x1, N)) if prune else (None, None)
-        m, n = M, N
+        active0, active1 = ActiveTokens(x0, M), ActiveTokens(x1, N)
         for i, layer in enumerate(self.layers):
             x0, x1 = layer(x0, x1, tmask0, tmask1, fast=True, rope0=rope0, rope1=rope1)
+            m, n = len(active0.index), len(active1.index)
             if i == n_layers - 1 or m == 0 or n == 0:
                 break
             threshold = confidence_threshold(i, n_layers)
-            c0, c1 = self.adaptive.confidence(i, x0[:, :m]), self.adaptive.confidence(i, x1[:, :n])
+            f0, f1 = active0.active(x0), active1.active(x1)
+            c0, c1 = self.adaptive.confidence(i, f0), self.adaptive.confidence(i, f1)
             valid0, valid1 = (None if t is None else t[:, :c] for t, c in ((tmask0, m), (tmask1, n)))
             if depth > 0 and should_stop(c0, c1, threshold, depth, valid0, valid1):
                 break
-            if prune:
-                keep0 = points_to_keep(c0, self.adaptive.matchable(i, x0[:, :m]), threshold, width)[0]
-                keep1 = points_to_keep(c1, self.adaptive.matchable(i, x1[:, :n]), threshold, width)[0]
+            if width > 0:
+                keep0 = points_to_keep(c0, self.adaptive.matchable(i, f0), threshold, width)
+                keep1 = points_to_keep(c1, self.adaptive.matchable(i, f1), threshold, width)
                 if not keep0.all():
                     x0, tmask0, rope0 = active0.prune(x0, keep0, tmask0, rope0)
                 if not keep1.all():
                     x1, tmask1, rope1 = active1.prune(x1, keep1, tmask1, rope1)
-                m, n = len(active0.index), len(active1.index)
-        extra = {"stop": i + 1}
-        if prune:
-            f0, g0, extra["kept0"] = active0.finish(x0)
-            f1, g1, extra["kept1"] = active1.finish(x1)
-        else:
-            f0, g0, f1, g1 = x0[:, :M], x0[:, M:], x1[:, :N], x1[:, N:]
-        return f0, g0, f1, g1, extra
+        f0, g0, kept0 = active0.finish(x0)
+        f1, g1, kept1 = active1.finish(x1)
+        return f0, g0, f1, g1, {"stop": i + 1, **({"kept0": kept0, "kept1": kept1} if width > 0 else {})}
 
     def loss(self, pred: dict, data: dict) -> dict:
         """Loss_m + lambda_g Loss_g per pair. data: gt_matches0 [B, M], gt_matches1 [B, N]
