@@ -63,3 +63,26 @@ def test_graf_matches_do_not_depend_on_the_image_order(graf_rows, graf_h3to1):
     ratio = backward["correct"] / max(forward["correct"], 1)
     assert 0.85 < ratio < 1.0 / 0.85, (forward, backward)
     assert abs(backward["precision"] - forward["precision"]) < 5.0, (forward, backward)
+
+
+def test_shipped_weights_prune_points_and_keep_the_full_models_matches():
+    """The release prunes points as LightGlue does (README "Adaptive inference": its token-confidence and
+    matchability heads, width_confidence 0.99): on graf at 1024 keypoints it measured 458 matches against the full
+    model's 461, all 458 of them the full model's, with 52 % of the points pruned by the last layer. A pruning that
+    cut nothing, or one that cut matchable points, fails."""
+    import torch
+
+    from sam.eval.bench import graf_pair
+
+    data = graf_pair(1024)
+    pruned, _ = load_sam(WEIGHTS)
+    full, _ = load_sam(WEIGHTS, width_confidence=-1)
+    assert pruned.conf["width_confidence"] > 0 and pruned.conf["adaptive_heads"]
+    with torch.no_grad():
+        p, f = pruned(data), full(data)
+    kept = float(torch.cat([p["kept0"][0], p["kept1"][0]]).float().mean())
+    assert kept < 0.9, kept
+    m_p, m_f = p["matches0"][0], f["matches0"][0]
+    both = int(((m_p == m_f) & (m_f >= 0)).sum())
+    assert both >= 0.95 * int((m_f >= 0).sum()), (both, int((m_f >= 0).sum()))
+    assert abs(int((m_p >= 0).sum()) - int((m_f >= 0).sum())) <= 0.02 * int((m_f >= 0).sum())

@@ -10,6 +10,8 @@
 #   data/aliked/train_draw3.h5    85 % of TRAIN_PAIRS (400) fresh draws (seed 3) of the 180 training photos; the
 #                                 rest of the draws (val_draw3.h5) are of the held-out photos
 #   data/kpval/val_k1024.h5       100 pairs of the held-out photos at 1024 keypoints (README "Image size")
+#   data/aliked/hard.h5           200 hard pairs (--preset hard, seed 1) of the held-out photos: a test set
+#   data/rootsift/hard.h5         the same hard pairs' recipe on RootSIFT keypoints (SAM-RootSIFT's test set)
 #   data/aliked/train_draw<S>.h5  optional more draws, EXTRA_PAIRS (1300) pairs of the training photos per seed S
 #                                 in EXTRA_SEEDS (e.g. EXTRA_SEEDS="4 5"; 22 min per 1300 pairs on 2 cores, + 4 min teacher)
 #   *_teacher.h5                  the training files with pretrained LightGlue-ALIKED's labels (samcli prepare teacher)
@@ -63,6 +65,12 @@ log "fresh training pairs"
 log "1024-keypoint validation pairs"  # README "Image size"
 [ -f data/kpval/val_k1024.h5 ] || samcli prepare homography --images data/val_photos --features aliked \
     --out data/kpval/val_k1024.h5 --num-pairs 100 --num-keypoints 1024 --seed 7 --workers 2 >/dev/null
+log "hard test pairs"  # README "Results"; never trained or tuned on
+[ -f data/aliked/hard.h5 ] || samcli prepare homography "${PHOTOS[@]}" --features aliked --out data/aliked/unused_train.h5 \
+    --val-out data/aliked/hard.h5 --only-val --preset hard --num-pairs 200 --val-fraction 0.15 --seed 1 --workers 2 >/dev/null
+mkdir -p data/rootsift
+[ -f data/rootsift/hard.h5 ] || samcli prepare homography "${PHOTOS[@]}" --features rootsift --out data/rootsift/unused_train.h5 \
+    --val-out data/rootsift/hard.h5 --only-val --preset hard --num-pairs 200 --val-fraction 0.15 --seed 1 --workers 2 >/dev/null
 EXTRA=()
 for s in $EXTRA_SEEDS; do  # all pairs of the training photos: no validation part
   log "more training pairs, seed $s"
