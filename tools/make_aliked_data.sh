@@ -62,15 +62,6 @@ log "fresh training pairs"
 [ -f data/aliked/train_draw3.h5 ] || samcli prepare homography "${PHOTOS[@]}" --features aliked \
     --out data/aliked/train_draw3.h5 --val-out data/aliked/val_draw3.h5 --num-pairs "$TRAIN_PAIRS" --val-fraction 0.15 \
     --seed 3 --workers 2 >/dev/null
-log "1024-keypoint validation pairs"  # README "Image size"
-[ -f data/kpval/val_k1024.h5 ] || samcli prepare homography --images data/val_photos --features aliked \
-    --out data/kpval/val_k1024.h5 --num-pairs 100 --num-keypoints 1024 --seed 7 --workers 2 >/dev/null
-log "hard test pairs"  # README "Results"; never trained or tuned on
-[ -f data/aliked/hard.h5 ] || samcli prepare homography "${PHOTOS[@]}" --features aliked --out data/aliked/unused_train.h5 \
-    --val-out data/aliked/hard.h5 --only-val --preset hard --num-pairs 200 --val-fraction 0.15 --seed 1 --workers 2 >/dev/null
-mkdir -p data/rootsift
-[ -f data/rootsift/hard.h5 ] || samcli prepare homography "${PHOTOS[@]}" --features rootsift --out data/rootsift/unused_train.h5 \
-    --val-out data/rootsift/hard.h5 --only-val --preset hard --num-pairs 200 --val-fraction 0.15 --seed 1 --workers 2 >/dev/null
 EXTRA=()
 for s in $EXTRA_SEEDS; do  # all pairs of the training photos: no validation part
   log "more training pairs, seed $s"
@@ -82,4 +73,15 @@ unset OMP_NUM_THREADS
 for f in data/aliked/train_draw3 "${EXTRA[@]}" data/parallax/train; do
   [ -f "${f}_teacher.h5" ] || { log "teacher labels of $f.h5"; samcli prepare teacher --data "$f.h5" --out "${f}_teacher.h5" >/dev/null; }
 done
+# test sets last: training can start once the teacher labels exist
+export OMP_NUM_THREADS=1
+log "1024-keypoint validation pairs"  # README "Image size"
+[ -f data/kpval/val_k1024.h5 ] || samcli prepare homography --images data/val_photos --features aliked \
+    --out data/kpval/val_k1024.h5 --num-pairs 100 --num-keypoints 1024 --seed 7 --workers 2 >/dev/null
+log "hard test pairs"  # README "Results"; never trained or tuned on
+[ -f data/aliked/hard.h5 ] || samcli prepare homography "${PHOTOS[@]}" --features aliked --out data/aliked/unused_train.h5 \
+    --val-out data/aliked/hard.h5 --only-val --preset hard --num-pairs 200 --val-fraction 0.15 --seed 1 --workers 2 >/dev/null
+mkdir -p data/rootsift
+[ -f data/rootsift/hard.h5 ] || samcli prepare homography "${PHOTOS[@]}" --features rootsift --out data/rootsift/unused_train.h5 \
+    --val-out data/rootsift/hard.h5 --only-val --preset hard --num-pairs 200 --val-fraction 0.15 --seed 1 --workers 2 >/dev/null
 log "done"
