@@ -5,7 +5,7 @@ final assignment, and a matchability head how likely the keypoint is to be match
 - depth: once more than `depth_confidence` of the valid keypoints of the pair are confident, the remaining layers are
   skipped and SAM's head (token grouping, multi-level score, optimal transport) runs on the tokens as they are;
 - width: a keypoint that is confident and whose matchability is below 1 - `width_confidence` leaves the layers
-  (one pair at a time, batch 1, as in LightGlue): it is no longer attended to, and it is left unmatched.
+  (cut out for one pair, as in LightGlue; masked in a batch): it is no longer attended to, and it is left unmatched.
 Both heads are LightGlue-ALIKED's own (`sam.model.lightglue_start` copies them), so they only fit a SAM whose
 transformer is LightGlue's; they are not trained by SAM's loss. README "Adaptive inference" has the measured
 speed and the matches it costs.

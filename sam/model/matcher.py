@@ -48,7 +48,7 @@ default_conf = {
     # adaptive inference (LightGlue's early stopping and point pruning, sam.model.adaptive; not in the paper)
     "adaptive_heads": False,     # the per-layer token-confidence and matchability heads (copied from LightGlue)
     "depth_confidence": -1.0,    # > 0: stop once this fraction of keypoints is confident (LightGlue: 0.95); -1 off
-    "width_confidence": -1.0,    # > 0: prune confident keypoints of matchability < 1 - this (LightGlue: 0.99), batch 1
+    "width_confidence": -1.0,    # > 0: prune confident keypoints of matchability < 1 - this (LightGlue: 0.99)
     # ablation switches (paper Tables 3-5)
     "group_token": "selection",  # selection | random | learnable
     "pre_attention": True,
