@@ -83,6 +83,7 @@ def test_shipped_weights_prune_points_and_keep_the_full_models_matches():
     kept = float(torch.cat([p["kept0"][0], p["kept1"][0]]).float().mean())
     assert kept < 0.9, kept
     m_p, m_f = p["matches0"][0], f["matches0"][0]
+    n_pruned, n_full = int((m_p >= 0).sum()), int((m_f >= 0).sum())
     both = int(((m_p == m_f) & (m_f >= 0)).sum())
-    assert both >= 0.95 * int((m_f >= 0).sum()), (both, int((m_f >= 0).sum()))
-    assert abs(int((m_p >= 0).sum()) - int((m_f >= 0).sum())) <= 0.02 * int((m_f >= 0).sum())
+    assert both >= 0.95 * n_full, (both, n_full)
+    assert abs(n_pruned - n_full) <= 0.02 * n_full, (n_pruned, n_full)

@@ -5,11 +5,11 @@
 """
 import argparse
 import statistics
-import time
 
 import torch
 
 from sam.eval.bench import graf_pair
+from sam.eval.timing import time_calls
 from sam.model.pretrained import load_sam
 
 
@@ -21,21 +21,18 @@ def main():
     ap.add_argument("--width-confidence", type=float, default=0.99, help="the pruned model's")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    models = {w: load_sam(args.weights, width_confidence=w)[0].eval() for w in (args.width_confidence, -1.0)}
     for n in (512, 1024, 2048):
         data = graf_pair(n)
-        models = {w: load_sam(args.weights, width_confidence=w)[0].eval() for w in (args.width_confidence, -1.0)}
         times = {w: [] for w in models}
         with torch.inference_mode():
             for m in models.values():  # warm-up
                 m(data)
-            for _ in range(args.repeats):
+            for _ in range(args.repeats):  # one call of each in turn, so that drift hits both alike
                 for w, m in models.items():
-                    t = time.perf_counter()
-                    m(data)
-                    times[w].append(1000 * (time.perf_counter() - t))
+                    times[w].append(1000 * time_calls(lambda: m(data), repeats=1, warmup=0)[0])
         pruned, full = (statistics.median(times[w]) for w in models)
         print(f"{n} keypoints: pruned {pruned:.0f} ms, full {full:.0f} ms, ratio {pruned / full:.2f}", flush=True)
-
 
 if __name__ == "__main__":
     main()

@@ -1,5 +1,5 @@
 # Continue the shipped model (README "A LightGlue start") two ways for the same wall time, one thread each side by
-# side (README "Longer from r7: the data mix"): mix = r7's own mix (homography pairs listed three times, ~half the
+# side (README "Longer from r8: more depth pairs"): mix = r7's own mix (homography pairs listed three times, ~half the
 # draws depth pairs), depth = homography pairs listed once (~74 % of the draws depth pairs of rendered scenes), for
 # the rendered-scene pose gap. Both: the shipped weights, lr 2e-5, 20 warm-up steps, a 300-step cosine. The shipped
 # weights carry LightGlue's pruning heads (r8), so the model has them too (model.adaptive_heads: not trained, unused
