@@ -174,7 +174,7 @@ def test_release_with_width_confidence_adds_lightglues_heads_and_refuses_other_m
     assert torch.equal(model.adaptive.matchability[3].weight, lg["log_assignment.3.matchability.weight"])
     assert torch.equal(model.adaptive.token_confidence[7].bias, lg["token_confidence.7.token.0.bias"])
     assert all(torch.equal(v, model.state_dict()[k]) for k, v in before.items())
-    r = subprocess.run([sys.executable, str(tool), str(root / "weights" / "sam_sift.safetensors"), "--out",
+    r = subprocess.run([sys.executable, str(tool), str(root / "weights" / "previous" / "sam_sift_r2.safetensors"), "--out",
                         str(tmp_path / "no.safetensors"), "--width-confidence", "0.99", *release],
                        capture_output=True, text=True, cwd=root)
     assert r.returncode != 0 and "not a LightGlue start" in r.stderr and "Traceback" not in r.stderr

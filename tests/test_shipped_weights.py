@@ -24,10 +24,10 @@ def test_shipped_weights_load_with_their_config():
 
 @pytest.mark.parametrize("order", ["graf1->graf3", "graf3->graf1"])
 def test_graf_against_the_nn_baselines(order, graf_h3to1):
-    """The shipped CPU model on the same 1024 RootSIFT keypoints as the baselines, in either image order: more
-    correct matches than NN+mutual+ratio(0.8) (measured 253 against 205 / 212), more precise than NN+mutual (65.2
-    against 50.4 %), and a usable homography. (The issue's goal also asks precision >= 80 %, which it does not
-    reach yet: see README, Results.) The release before it, trained on one order only, gave 214 and 251 correct."""
+    """The shipped model (r3, the LightGlue start) on the same 1024 RootSIFT keypoints as the baselines, in either
+    image order: more correct matches than NN+mutual+ratio(0.8) (measured 295 against 205 / 212), more precise than
+    NN+mutual (68.9 against 50.4 %), and a usable homography. (The issue's goal also asks precision >= 80 %, which it
+    does not reach yet: see README, Results.) r2 before it gave 252 correct of 387 in both orders."""
     images, H = (ASSETS / "graf1.png", ASSETS / "graf3.png"), ASSETS / "H1to3p.xml"
     if order == "graf3->graf1":
         images, H = images[::-1], graf_h3to1

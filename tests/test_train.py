@@ -264,3 +264,18 @@ def test_resume_takes_the_recipe_from_the_checkpoint_and_threads_from_the_comman
     assert cfg["num_threads"] == 2 and cfg["lr"] == lr
     assert load_checkpoint(run / "checkpoint_last.safetensors")["step"] == 3
     torch.set_num_threads(threads)
+
+
+def test_equal_time_curve_joins_stages_on_one_clock(tmp_path):
+    """tools/equal_time.py: an arm of two runs one after the other has one clock (minutes since the arm's first
+    timed line), and a validation line takes the time of the training line before it."""
+    sys.path.insert(0, str(ROOT / "tools"))
+    from equal_time import arm_curve
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d, lines in ((a, [{"step": 0, "f1": 50.0}, {"step": 10, "loss": 1.0, "time": 1000.0},
+                          {"step": 20, "loss": 1.0, "time": 1060.0}, {"step": 20, "f1": 60.0}]),
+                     (b, [{"step": 0, "f1": 61.0}, {"step": 10, "loss": 1.0, "time": 1300.0}, {"step": 10, "f1": 70.0}])):
+        d.mkdir()
+        (d / "metrics.jsonl").write_text("".join(json.dumps(m) + "\n" for m in lines))
+    assert arm_curve([a, b]) == [(1.0, 20, 60.0), (1.0, 0, 61.0), (5.0, 10, 70.0)]

@@ -2,7 +2,7 @@
 (`train.init_weights`) or to score as it is:
 
     python tools/lightglue_start.py --dustbin 4 --match-threshold 0.2 --out runs/lgstart/init.safetensors
-    python tools/lightglue_start.py --features rootsift --dustbin 12 --out runs/siftstart/init.safetensors   # tools/sift_lgstart.sh
+    python tools/lightglue_start.py --features rootsift --dustbin 12 --out runs/sift_arms/lgstart_init.safetensors   # tools/arms_sift.sh
 
 `--features` names the descriptors the weights are for: another 128-d descriptor than the peer's own (RootSIFT for
 LightGlue-ALIKED) starts from the peer's input projection and needs fine-tuning to fit it.

@@ -184,7 +184,9 @@ class SAM(nn.Module):
             size = (kpts.amax(1) + 1).clamp(min=1) if M > 0 else kpts.new_ones(B, 2)
         mask = image.get("mask")
         kn = normalize_keypoints(kpts, size, self.conf["keypoint_norm"])
-        f = self.posenc(self.input_proj(desc.to(kpts)), kn, scores, mask)
+        with torch.autocast(kpts.device.type, enabled=False):  # descriptors differ in their low bits: fp32, not bf16
+            x = self.input_proj(desc.to(kpts).float())
+        f = self.posenc(x, kn, scores, mask)
         rope = None
         if self.rotary is not None:
             with torch.autocast(kpts.device.type, enabled=False):  # angles of several radians: fp32, not bf16
