@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
-# SAM-RootSIFT: the LightGlue start against the shipped r2 run on, for the same wall time, one thread each side by
+# SAM-RootSIFT: the LightGlue start against release r2 run on, for the same wall time, one thread each side by
 # side (README "SAM-RootSIFT r3: a LightGlue start"). Same data for both: the 850 training pairs of the photo split,
 # 6,000 fresh pairs of the 180 training photos and the RootSIFT depth pairs of the 40 rendered training scenes;
 # in-loop validation on the split's 150 held-out pairs from step 0.
 #   lgstart  LightGlue-ALIKED's transformer on RootSIFT (tools/lightglue_start.py --features rootsift --dustbin 12).
 #            Stage A fits what RootSIFT changes, the input projection (and SAM's own parts), with the transformer
 #            frozen (lr 1e-3, 150 steps); stage B fine-tunes everything from stage A's last step (lr 5e-5).
-#   r2       the shipped weights/sam_sift.safetensors on, its own recipe (configs/cpu_sift_aug.yaml) at lr 1e-4.
+#   r2       release r2 (weights/previous/sam_sift_r2.safetensors, shipped when this ran) on, its own recipe (configs/cpu_sift_aug.yaml) at lr 1e-4.
 #   bash tools/arms_sift.sh                              # both arms
 #   ARMS=lgstart THREADS=2 bash tools/arms_sift.sh --resume   # one arm on both cores, from its last checkpoint
 set -e
@@ -37,7 +37,7 @@ run_arm() {
     r2)
       # shellcheck disable=SC2086
       OMP_NUM_THREADS=$THREADS samcli train --config configs/cpu_sift_aug.yaml $COMMON $DATA --out $R/r2 \
-          --set train.init_weights=weights/sam_sift.safetensors --set train.lr=1e-4 --set train.warmup_steps=30 \
+          --set train.init_weights=weights/previous/sam_sift_r2.safetensors --set train.lr=1e-4 --set train.warmup_steps=30 \
           --set train.schedule_steps="$R2_STEPS" "${@:2}" > $R/r2.log 2>&1 ;;
     *) echo "unknown arm $1 (lgstart, r2)" >&2; exit 2 ;;
   esac
