@@ -6,7 +6,8 @@
 #   lgstart  LightGlue-ALIKED's transformer on RootSIFT (tools/lightglue_start.py --features rootsift --dustbin 12).
 #            Stage A fits what RootSIFT changes, the input projection (and SAM's own parts), with the transformer
 #            frozen (lr 1e-3, 150 steps); stage B fine-tunes everything from stage A's last step (lr 5e-5).
-#   r2       release r2 (weights/previous/sam_sift_r2.safetensors, shipped when this ran) on, its own recipe (configs/cpu_sift_aug.yaml) at lr 1e-4.
+#   r2       release r2 (weights/previous/sam_sift_r2.safetensors, shipped when this ran) on, its own recipe
+#            (configs/cpu_sift_aug.yaml) at lr 1e-4.
 #   bash tools/arms_sift.sh                              # both arms
 #   ARMS=lgstart THREADS=2 bash tools/arms_sift.sh --resume   # one arm on both cores, from its last checkpoint
 set -e
