@@ -10,7 +10,7 @@ mkdir -p "$OUT"
 run() {  # name, extra --set options
   local name=$1; shift
   samcli train --config configs/cpu_sift_aug.yaml --data data/homography/train.h5 --val data/homography/val.h5 \
-    --out "$OUT/$name" --quiet --overwrite --max-steps "$STEPS" --set train.init_weights=weights/sam_sift.safetensors \
+    --out "$OUT/$name" --quiet --overwrite --max-steps "$STEPS" --set train.init_weights=weights/previous/sam_sift_r2.safetensors \
     --set train.num_threads=2 --set train.val_every=100000 --set data.val_pairs=16 "$@"
   python - "$OUT/$name/metrics.jsonl" "$name" <<'PY'
 import json, statistics, sys

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# Every figure of README's "Results" section: rerun with `bash tools/eval_shipped.sh` after preparing the
+# Every figure of README's SAM-RootSIFT r1 tables ("Release r1" in Results): rerun with `bash tools/eval_shipped.sh` after preparing the
 # data as README "Training" shows (data/homography/{val,hard}.h5). Reports go to runs/eval/.
 set -euo pipefail
-W=${W:-weights/sam_sift.safetensors}
+W=${W:-weights/previous/sam_sift_r1.safetensors}  # release r1, whose tables these are
 mkdir -p runs/eval
 # 1. match threshold θ chosen on the validation photos (never on the test pairs)
 for t in 0.1 0.2 0.3 0.5 0.7; do
