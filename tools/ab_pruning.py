@@ -34,5 +34,6 @@ def main():
         pruned, full = (statistics.median(times[w]) for w in models)
         print(f"{n} keypoints: pruned {pruned:.0f} ms, full {full:.0f} ms, ratio {pruned / full:.2f}", flush=True)
 
+
 if __name__ == "__main__":
     main()

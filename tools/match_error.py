@@ -1,5 +1,5 @@
 """How precisely a matcher's correct matches are placed on homography pairs: the reprojection error of the matches
-under the correct-match threshold, from a pair file and an `samcli eval homography` matches.h5 (README, SAM-RootSIFT):
+the evaluation counts as correct, from a pair file and an `samcli eval homography` matches.h5 (README, SAM-RootSIFT):
 
     python tools/match_error.py data/rootsift/hard.h5 runs/sift_cand/hard_nn-ratio.matches.h5 runs/sift_cand/hard_r3.matches.h5
 """
@@ -10,16 +10,17 @@ import argparse
 import h5py
 import numpy as np
 
+from sam.eval.metrics import homography_match_correctness, reprojection_errors
+
 
 def correct_match_errors(pairs: h5py.Group, matches: h5py.File, threshold: float) -> np.ndarray:
-    """Reprojection errors (px, image 1) of every match of every pair that is below `threshold`."""
+    """One-way reprojection errors (px, image 1) of every correct match of every pair, "correct" as the evaluation
+    counts it (symmetric error below `threshold`, sam.eval.metrics)."""
     out = []
     for name, g in pairs.items():
-        m0 = matches[name]["matches0"][()]
-        valid = m0 >= 0
-        p = np.c_[g["keypoints0"][()][valid], np.ones(valid.sum())] @ g["H_0to1"][()].T
-        err = np.linalg.norm(p[:, :2] / p[:, 2:] - g["keypoints1"][()][m0[valid]], axis=1)
-        out.append(err[err < threshold])
+        k0, k1, m0, H = g["keypoints0"][()], g["keypoints1"][()], matches[name]["matches0"][()], g["H_0to1"][()]
+        err = reprojection_errors(k0, k1, m0, H)
+        out.append(err[homography_match_correctness(k0, k1, m0, H, threshold)])
     return np.concatenate(out)
 
 
