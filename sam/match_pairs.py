@@ -31,6 +31,7 @@ from .io import hloc
 from .io.atomic import remove_stale_temporaries
 from .io.images import decode_image
 from .io.weights import file_sha256
+from .matching import DEFAULT_MAX_KEYPOINTS, Matcher
 
 Progress = Callable[[str, int, int], None]  # (stage, done, total)
 
@@ -276,7 +277,7 @@ def match_planned_pairs(plan: JobPlan, matcher, batch_size: int, report: MatchPa
 
 # ---------------------------------------------------------------- the job
 def match_pairs(pairs_path, image_dir, features_path, matches_path, matcher=None, *, weights=None,
-                max_keypoints: int = 1024, batch_size: int | None = None, resize: int | None = None,
+                max_keypoints: int = DEFAULT_MAX_KEYPOINTS, batch_size: int | None = None, resize: int | None = None,
                 threshold: float | None = None,
                 superpoint_weights: str | None = None, device: str = "cpu", progress: Progress | None = None,
                 commit_interval: float = 30.0, feature_cache: int = 256, dtype: str | None = None) -> MatchPairsReport:
@@ -288,8 +289,6 @@ def match_pairs(pairs_path, image_dir, features_path, matches_path, matcher=None
     README, Performance) and 8 on CUDA. Raises FileNotFoundError / ValueError (one line) for bad input before
     writing anything.
     """
-    from .matching import Matcher
-
     t = time.perf_counter()
     report = MatchPairsReport()
     progress = progress or (lambda stage, done, total: None)

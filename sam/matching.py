@@ -18,6 +18,9 @@ from .model import load_sam
 from .robust import find_fundamental, find_homography
 from .model.matcher import filter_matches
 
+# keypoints per image of the user-facing commands (match, match-pairs, the app, Matcher): on rendered scenes SAM-ALIKED
+# gains 2 degrees of pose AUC@10 at 2048 over 1024 and keeps its homography F1 (README "Image size"); eval keeps 1024
+DEFAULT_MAX_KEYPOINTS = 2048
 MAX_IMAGE_SIDE = 2000  # the most a long side is extracted at unless --resize asks for more (resize 0 = original size up to it)
 
 
@@ -108,7 +111,7 @@ class Matcher:
     `sam.eval.baselines.MATCHER_NAMES` (pretrained LightGlue / LighterGlue, nearest-neighbour rules), on
     `features` (default: what the weights or the peer were trained on). Only SAM assigns groups."""
 
-    def __init__(self, weights=None, max_keypoints: int = 1024, threshold: float | None = None, features: str | None = None,
+    def __init__(self, weights=None, max_keypoints: int = DEFAULT_MAX_KEYPOINTS, threshold: float | None = None, features: str | None = None,
                  device: str = "cpu", superpoint_weights: str | None = None, sinkhorn_iterations: int | None = None,
                  matcher: str = "sam", detection_threshold: float | None = None, dtype: str | None = None):
         from .eval.baselines import build_matcher

@@ -24,7 +24,7 @@ import PIL.Image
 
 from .io.images import ImageError, decode_image
 from .io.weights import DEFAULT_WEIGHTS
-from .matching import MAX_IMAGE_SIDE, Matcher
+from .matching import DEFAULT_MAX_KEYPOINTS, MAX_IMAGE_SIDE, Matcher
 from .model import default_conf
 from .viz import draw_groups, draw_matches
 
@@ -37,7 +37,6 @@ SAVE_FORMATS = ("npz", "json")
 MATCHER_CHOICES = {"SAM": "sam", "LightGlue (pretrained)": "lightglue", "LighterGlue (pretrained, XFeat)": "xfeat-lighterglue",
                    "Mutual nearest neighbour": "nn-mutual"}
 FEATURE_CHOICES = ("auto", "rootsift", "aliked", "xfeat")  # auto: what the matcher was trained on
-DEFAULT_MAX_KEYPOINTS = 1024
 PICTURE_HEIGHT = 480  # px of each picture (both images scaled to it)
 
 TITLE = "SAM · Scene-Aware Feature Matching"

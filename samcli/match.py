@@ -6,6 +6,8 @@ from typing import Optional
 
 import typer
 
+from sam.matching import DEFAULT_MAX_KEYPOINTS
+
 from .common import RESIZE_HELP, console, err_console, user_errors
 
 
@@ -15,7 +17,7 @@ def match(
     image1: Path = typer.Argument(..., help="Second image."),
     out: Optional[Path] = typer.Option(None, "--out", help="Picture of the matches (PNG/JPG)."),
     weights: Optional[Path] = typer.Option(None, "--weights", help="SAM safetensors (default: the shipped SAM-ALIKED, weights/sam_aliked.safetensors)."),
-    max_keypoints: int = typer.Option(1024, "--max-keypoints", min=1),
+    max_keypoints: int = typer.Option(DEFAULT_MAX_KEYPOINTS, "--max-keypoints", min=1),
     threshold: Optional[float] = typer.Option(None, "--threshold", min=0.0, max=1.0, help="Match threshold θ."),
     resize: Optional[int] = typer.Option(None, "--resize", min=0, help=RESIZE_HELP),
     ransac: str = typer.Option("homography", "--ransac", help="homography | fundamental | none"),

@@ -6,6 +6,8 @@ from typing import Optional
 
 import typer
 
+from sam.matching import DEFAULT_MAX_KEYPOINTS
+
 from .common import RESIZE_HELP, console, err_console, progress_bar, user_errors
 
 
@@ -16,7 +18,7 @@ def match_pairs(
     features: Path = typer.Option(..., "--features", help="hloc features.h5 (reused and extended if it exists)."),
     matches: Path = typer.Option(..., "--matches", help="hloc matches.h5 (pairs already there are skipped)."),
     weights: Optional[Path] = typer.Option(None, "--weights", help="SAM safetensors (default: the shipped SAM-ALIKED, weights/sam_aliked.safetensors)."),
-    max_keypoints: int = typer.Option(1024, "--max-keypoints", min=1),
+    max_keypoints: int = typer.Option(DEFAULT_MAX_KEYPOINTS, "--max-keypoints", min=1),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", min=1,
                                              help="Pairs per model call, padded with masks (default: 1 on CPU, 8 on CUDA)."),
     resize: Optional[int] = typer.Option(None, "--resize", min=0, help=RESIZE_HELP),

@@ -19,7 +19,7 @@ import pytest
 os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")
 gr = pytest.importorskip("gradio")
 
-from sam.webapp import PICTURE_HEIGHT, get_matcher, headline, run_match  # noqa: E402
+from sam.webapp import DEFAULT_MAX_KEYPOINTS, PICTURE_HEIGHT, get_matcher, headline, run_match  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 IMG0, IMG1 = ROOT / "assets" / "graf1.png", ROOT / "assets" / "graf3.png"
@@ -265,7 +265,8 @@ def test_gradio_client_match_endpoint(served_app, tmp_path):
     width = _expected_width([IMG0, IMG1])
     for path in (matches_path, groups_path):
         _is_picture(cv2.imread(path), PICTURE_HEIGHT, width)
-    assert STATS_FIELDS <= set(stats) and stats["keypoints0"] == 1024 and stats["matches"] > 0
+    # the default keypoint budget (2048): ALIKED finds 1374 points on graf1 there, more than the earlier default of 1024
+    assert STATS_FIELDS <= set(stats) and 1024 < stats["keypoints0"] <= DEFAULT_MAX_KEYPOINTS and stats["matches"] > 0
     with np.load(saved) as z:
         assert len(z["matches"]) == stats["matches"]
     # every parameter can be passed by name
