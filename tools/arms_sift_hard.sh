@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# SAM-RootSIFT r3 trained on, for the same wall time, one thread each side by side (README "SAM-RootSIFT r4"):
+#   base  r3's data (850 split pairs, 6,000 fresh pairs, 985 RootSIFT depth pairs), r3's stage-B recipe at lr 3e-5
+#   hard  the same + 3,000 pairs of the training photos at the hard preset (photometric 1.0 instead of the train
+#         preset's 0.7: the one sampler setting in which the hard pairs differ from the training pairs)
+# Both start from r3 (weights/previous/sam_sift_r3.safetensors, shipped when this ran); in-loop validation on the split's 150 held-out pairs.
+#   bash tools/arms_sift_hard.sh                      # both arms
+#   ARMS=hard THREADS=2 bash tools/arms_sift_hard.sh --resume   # one arm on both cores, from its last checkpoint
+#   INIT=weights/sam_sift.safetensors R=runs/sift_r4_on bash tools/arms_sift_hard.sh   # train the shipped r4 on
+# Data of the hard arm (7 min on both cores) and the hard validation pairs used to choose between the arms (the
+# held-out photos, seed 2; the hard pairs of Results are seed 1):
+#   samcli prepare homography --images data/train_photos --features rootsift --preset hard \
+#       --out data/rootsift_hard/train.h5 --num-pairs 3000 --seed 7 --workers 2
+#   samcli prepare homography --images data/val_photos --features rootsift --preset hard \
+#       --out data/rootsift_hard/hard_val.h5 --num-pairs 200 --seed 2 --workers 2
+set -e
+R=${R:-runs/sift_hard_arms}
+INIT=${INIT:-weights/previous/sam_sift_r3.safetensors}
+mkdir -p $R
+ARMS=${ARMS:-"base hard"}
+THREADS=${THREADS:-1}
+STEPS=${STEPS:-600}
+DATA="--data data/split/train_rootsift.h5 --data data/rootsift/train.h5 --data data/parallax/train_rootsift.h5"
+COMMON="--config configs/lightglue_start.yaml --val data/split/val_rootsift.h5 --quiet --set train.num_threads=$THREADS \
+  --set data.val_pairs=150 --set train.teacher_weight=0 --set train.val_every=50 --set train.keep_every=50 \
+  --set train.checkpoint_every=25 --set train.init_weights=$INIT --set train.lr=3e-5 \
+  --set train.warmup_steps=30 --set train.schedule_steps=$STEPS --set train.max_steps=$STEPS"
+run_arm() {
+  case $1 in
+    base) extra="" ;;
+    hard) extra="--data data/rootsift_hard/train.h5" ;;
+    *) echo "unknown arm $1 (base, hard)" >&2; exit 2 ;;
+  esac
+  # shellcheck disable=SC2086
+  OMP_NUM_THREADS=$THREADS samcli train $COMMON $DATA $extra --out $R/$1 "${@:2}" > $R/$1.log 2>&1
+}
+for arm in $ARMS; do run_arm "$arm" "$@" & done
+wait
