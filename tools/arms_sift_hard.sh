@@ -4,10 +4,10 @@
 #   hard  the same + 3,000 pairs of the training photos at the hard preset (photometric 1.0 instead of the train
 #         preset's 0.7: the one sampler setting in which the hard pairs differ from the training pairs)
 # Both start from r3 (weights/previous/sam_sift_r3.safetensors, shipped when this ran); in-loop validation on the split's 150 held-out pairs.
-#   bash tools/arms_sift_hard.sh                      # both arms
+#   bash tools/arms_sift_hard.sh                      # both arms (r4: both stopped at step 350, 75 min)
 #   ARMS=hard THREADS=2 bash tools/arms_sift_hard.sh --resume   # one arm on both cores, from its last checkpoint
 #   INIT=weights/sam_sift.safetensors R=runs/sift_r4_on bash tools/arms_sift_hard.sh   # train the shipped r4 on
-# Data of the hard arm (7 min on both cores) and the hard validation pairs used to choose between the arms (the
+# Data of the hard arm (6 min on both cores) and the hard validation pairs used to choose between the arms (the
 # held-out photos, seed 2; the hard pairs of Results are seed 1):
 #   samcli prepare homography --images data/train_photos --features rootsift --preset hard \
 #       --out data/rootsift_hard/train.h5 --num-pairs 3000 --seed 7 --workers 2
