@@ -25,13 +25,14 @@ import numpy as np
 import torch
 
 from .cancel import check_cancelled
+from .defaults import DEFAULT_MAX_KEYPOINTS
 from .features import Features
 from .features.base import require_descriptor_dim
 from .io import hloc
 from .io.atomic import remove_stale_temporaries
 from .io.images import decode_image
 from .io.weights import file_sha256
-from .matching import DEFAULT_MAX_KEYPOINTS, Matcher
+from .matching import Matcher
 
 Progress = Callable[[str, int, int], None]  # (stage, done, total)
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .defaults import DEFAULT_MAX_KEYPOINTS
 from .features import Features, build_extractor, to_gray
 from .features.base import pair_input, require_descriptor_dim
 from .io.images import decode_image, resize_long_side
@@ -18,9 +19,6 @@ from .model import load_sam
 from .robust import find_fundamental, find_homography
 from .model.matcher import filter_matches
 
-# keypoints per image of the user-facing commands (match, match-pairs, the app, Matcher): on rendered scenes SAM-ALIKED
-# gains 2 degrees of pose AUC@10 at 2048 over 1024 and keeps its homography F1 (README "Image size"); eval keeps 1024
-DEFAULT_MAX_KEYPOINTS = 2048
 MAX_IMAGE_SIDE = 2000  # the most a long side is extracted at unless --resize asks for more (resize 0 = original size up to it)
 
 

@@ -22,9 +22,10 @@ import gradio as gr
 import numpy as np
 import PIL.Image
 
+from .defaults import DEFAULT_MAX_KEYPOINTS
 from .io.images import ImageError, decode_image
 from .io.weights import DEFAULT_WEIGHTS
-from .matching import DEFAULT_MAX_KEYPOINTS, MAX_IMAGE_SIDE, Matcher
+from .matching import MAX_IMAGE_SIDE, Matcher
 from .model import default_conf
 from .viz import draw_groups, draw_matches
 

@@ -6,7 +6,7 @@ from typing import Optional
 
 import typer
 
-from sam.matching import DEFAULT_MAX_KEYPOINTS
+from sam.defaults import DEFAULT_MAX_KEYPOINTS
 
 from .common import RESIZE_HELP, console, err_console, progress_bar, user_errors
 
