@@ -184,15 +184,12 @@ class SAM(nn.Module):
             size = (kpts.amax(1) + 1).clamp(min=1) if M > 0 else kpts.new_ones(B, 2)
         mask = image.get("mask")
         kn = normalize_keypoints(kpts, size, self.conf["keypoint_norm"])
-        # fp32, not bf16: descriptors differ in their low bits, and the wave encoder's phases are several radians (as
-        # the rotary angles); with the encoder in bf16 SAM-RootSIFT r4 kept 98.6 % of its fp32 graf matches, 99.3 % without
+        # fp32, not bf16: descriptors differ in their low bits, and the wave encoder's phases and the rotary angles are
+        # several radians; with the encoder in bf16 SAM-RootSIFT r4 kept 98.6 % of its fp32 graf matches, 99.3 % without
         with torch.autocast(kpts.device.type, enabled=False):
             x = self.input_proj(desc.to(kpts).float())
             f = self.posenc(x, kn.float(), scores.float(), mask)
-        rope = None
-        if self.rotary is not None:
-            with torch.autocast(kpts.device.type, enabled=False):  # angles of several radians: fp32, not bf16
-                rope = self.rotary(kn.float(), self.conf["num_groups"])
+            rope = None if self.rotary is None else self.rotary(kn.float(), self.conf["num_groups"])
         return f, mask, rope
 
     @staticmethod
