@@ -32,15 +32,15 @@ def test_graf_against_the_nn_baselines(order, graf_h3to1):
     if order == "graf3->graf1":
         images, H = images[::-1], graf_h3to1
     extractor = build_extractor("rootsift", 1024)
-    rows = {name: evaluate_image_pair(*images, H, build_matcher(name, SIFT_WEIGHTS if name == "sam" else None), extractor)
+    # the homography from the estimator users get (MAGSAC++, `samcli match`): r4 3.5 / 1.3 px. The paper protocol's
+    # plain OpenCV RANSAC (2,000 iterations) swings with the draw: r4 3.9 / 18.1, the ratio test 6.9 / 13.5 px
+    rows = {name: evaluate_image_pair(*images, H, build_matcher(name, SIFT_WEIGHTS if name == "sam" else None), extractor,
+                                      ransac="magsac++")
             for name in ("sam", "nn-mutual", "nn-ratio")}
     sam = rows["sam"]
     assert sam["correct"] > rows["nn-ratio"]["correct"], rows
     assert sam["precision"] > rows["nn-mutual"]["precision"] + 5, rows
-    # a usable homography from the estimator users get (MAGSAC++, `samcli match`): r4 3.5 / 1.3 px. The paper
-    # protocol's plain OpenCV RANSAC (2,000 iterations) swings with the draw: r4 3.9 / 18.1, the ratio test 6.9 / 13.5 px
-    users = evaluate_image_pair(*images, H, build_matcher("sam", SIFT_WEIGHTS), extractor, ransac="magsac++")
-    assert users["corner_error"] < 10.0, users
+    assert sam["corner_error"] < 10.0, rows  # a usable homography
 
 
 def test_match_command_on_the_example_pair(tmp_path):
