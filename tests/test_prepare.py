@@ -1,6 +1,8 @@
 """Homography pair synthesis: ground truth geometry, determinism, padding, split by source, errors."""
 import h5py
 import numpy as np
+import pytest
+import torch
 from typer.testing import CliRunner
 
 from sam.data.homography import PRESETS, sample_pair_geometry
@@ -141,3 +143,27 @@ def test_exclude_from_keeps_evaluation_photos_out_of_training(tiny_pairs, photo_
     from pathlib import Path
 
     assert held and not ({source_group(Path(p)) for p in held} & {source_group(Path(p)) for p in used})
+
+
+def test_relabelling_at_other_radii(tiny_pairs):
+    """PairDataset(ground_truth_px=...) recomputes the labels from H_0to1: at the prepared radii (3, 5) it gives the
+    stored ones; without the ignore band (3, 3) the positives stay and every keypoint with no partner within 3 px
+    but one within 5 px, ignored before, becomes unmatched."""
+    from sam.data.pairs import PairDataset
+
+    train, _ = tiny_pairs
+    stored, same, tight = (PairDataset(train, ground_truth_px=px) for px in (None, (3.0, 5.0), (3.0, 3.0)))
+    n_relabelled = 0
+    for i in range(len(stored)):
+        a, b, c = stored[i], same[i], tight[i]
+        for k in ("gt_matches0", "gt_matches1"):
+            assert torch.equal(a[k], b[k])
+            assert torch.equal(a[k] >= 0, c[k] >= 0) and torch.equal(a[k][a[k] >= 0], c[k][c[k] >= 0])
+            assert not ((a[k] == -1) & (c[k] != -1)).any()
+        dist = symmetric_reprojection_distance(a["keypoints0"].numpy(), a["keypoints1"].numpy(), a["H_0to1"].numpy())
+        in_band = (dist.min(1) >= 3) & (dist.min(1) <= 5)
+        assert (c["gt_matches0"].numpy()[in_band] == -1).all()
+        n_relabelled += int(((a["gt_matches0"] == -2) & (c["gt_matches0"] == -1)).sum())
+    assert n_relabelled > 0, "the tiny pairs should have keypoints in the 3-5 px band"
+    with pytest.raises(ValueError, match="positive <= negative"):
+        PairDataset(train, ground_truth_px=(3.0, 2.0))

@@ -3,10 +3,13 @@
 #   base  r3's data (850 split pairs, 6,000 fresh pairs, 985 RootSIFT depth pairs), r3's stage-B recipe at lr 3e-5
 #   hard  the same + 3,000 pairs of the training photos at the hard preset (photometric 1.0 instead of the train
 #         preset's 0.7: the one sampler setting in which the hard pairs differ from the training pairs)
+#   tight base's data, its homography pairs relabelled without the ignore band (unmatched beyond 3 px instead of
+#         5 px, data.ground_truth_px): a match 3-5 px off, which the evaluation counts as wrong, is penalised
 # Both start from r3 (weights/previous/sam_sift_r3.safetensors, shipped when this ran); in-loop validation on the split's 150 held-out pairs.
 #   bash tools/arms_sift_hard.sh                      # both arms (r4: both stopped at step 350, 75 min)
 #   ARMS=hard THREADS=2 bash tools/arms_sift_hard.sh --resume   # one arm on both cores, from its last checkpoint
-#   INIT=weights/sam_sift.safetensors R=runs/sift_r4_on bash tools/arms_sift_hard.sh   # train the shipped r4 on
+#   INIT=weights/sam_sift.safetensors R=runs/sift_r4_on ARMS="base tight" STEPS=500 bash tools/arms_sift_hard.sh
+#                                                     # r4 trained on, with and without the ignore band (r5)
 # Data of the hard arm (6 min on both cores) and the hard validation pairs used to choose between the arms (the
 # held-out photos, seed 2; the hard pairs of Results are seed 1):
 #   samcli prepare homography --images data/train_photos --features rootsift --preset hard \
@@ -29,7 +32,8 @@ run_arm() {
   case $1 in
     base) extra="" ;;
     hard) extra="--data data/rootsift_hard/train.h5" ;;
-    *) echo "unknown arm $1 (base, hard)" >&2; exit 2 ;;
+    tight) extra="--set data.ground_truth_px=[3,3]" ;;
+    *) echo "unknown arm $1 (base, hard, tight)" >&2; exit 2 ;;
   esac
   # shellcheck disable=SC2086
   OMP_NUM_THREADS=$THREADS samcli train $COMMON $DATA $extra --out $R/$1 "${@:2}" > $R/$1.log 2>&1

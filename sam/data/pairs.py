@@ -7,6 +7,7 @@ import h5py
 import numpy as np
 import torch
 
+from ..geometry import matches_from_distance, symmetric_reprojection_distance
 from .prepare import SCHEMA_VERSION
 
 # written by sam.data.teacher (kept here so that reading a pair file needs no teacher code)
@@ -46,10 +47,17 @@ def open_pairs(path) -> h5py.File:
 
 class PairDataset(torch.utils.data.Dataset):
     """Pairs of an h5 file; item i is a dict of tensors (descriptors as float32), with the file's geometry
-    keys (H_0to1 for homography pairs; T_0to1, K0/K1, image_size0/1 for depth pairs)."""
+    keys (H_0to1 for homography pairs; T_0to1, K0/K1, image_size0/1 for depth pairs).
 
-    def __init__(self, path, max_pairs: int | None = None):
+    `ground_truth_px` (positive, negative): the ground truth of homography pairs is recomputed from H_0to1 at
+    these radii instead of read (`prepare homography` stores 3, 5 px); depth pairs keep their stored labels,
+    which need the depth maps."""
+
+    def __init__(self, path, max_pairs: int | None = None, ground_truth_px: tuple[float, float] | None = None):
         self.path = str(path)
+        if ground_truth_px is not None and not 0 < ground_truth_px[0] <= ground_truth_px[1]:
+            raise ValueError(f"ground-truth radii need 0 < positive <= negative, got {tuple(ground_truth_px)}")
+        self.ground_truth_px = ground_truth_px
         with open_pairs(self.path) as f:
             self.keys = sorted(f["pairs"].keys())
             self.attrs = dict(f.attrs)
@@ -75,6 +83,11 @@ class PairDataset(torch.utils.data.Dataset):
                 item[k] = torch.from_numpy(np.asarray(g[k])).long() if "idx" in k else torch.from_numpy(np.asarray(g[k])).float()
         for k in ("descriptors0", "descriptors1", "keypoints0", "keypoints1", "scores0", "scores1"):
             item[k] = item[k].float()
+        if self.ground_truth_px is not None and "H_0to1" in item:
+            dist = symmetric_reprojection_distance(item["keypoints0"].numpy(), item["keypoints1"].numpy(),
+                                                   item["H_0to1"].numpy())
+            gt0, gt1 = matches_from_distance(dist, *self.ground_truth_px)
+            item["gt_matches0"], item["gt_matches1"] = torch.from_numpy(gt0), torch.from_numpy(gt1)
         item["image_size"] = torch.tensor(image_sizes(g)[0])
         return item
 

@@ -231,8 +231,10 @@ class Trainer:
         dev = tc["device"]
         self.device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if dev == "auto" else dev)
         torch.manual_seed(tc["seed"] + self.rank)
+        gt_px = cfg["data"].get("ground_truth_px")  # runs saved before it existed resume without it
         self.train_set = build_dataset(cfg["data"]["train"], cfg, cfg["data"]["max_train_pairs"],
-                                       recombine=cfg["data"]["recombine"]["enabled"])
+                                       recombine=cfg["data"]["recombine"]["enabled"],
+                                       ground_truth_px=tuple(float(v) for v in gt_px) if gt_px else None)
         self.val_set = build_dataset(cfg["data"]["val"], cfg) if cfg["data"]["val"] else None
         # runs saved before data.augment existed resume without it
         self.augment = {**augment_default_conf, **(cfg["data"].get("augment") or {})}
