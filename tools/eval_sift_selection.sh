@@ -1,0 +1,47 @@
+#!/usr/bin/env bash
+# Choose between SAM-RootSIFT candidates and their match threshold θ on validation data only (README "SAM-RootSIFT r5"):
+#   THETAS="0.2 0.3" bash tools/eval_sift_selection.sh NAME=WEIGHTS.safetensors [NAME=WEIGHTS ...]   (R=runs/sift_sel)
+# Per candidate and θ: F1 / AUC@10 px on the 300 validation pairs (data/rootsift/val.h5) and the 200 hard validation pairs
+# (data/rootsift_hard/hard_val.h5, held-out photos, seed 2), pose AUC@10 and GT F1 on the 294 held-out depth pairs (mean
+# of both orders). The ratio test is scored on the same sets. The hard pairs of Results (seed 1) are not used here.
+set -euo pipefail
+R=${R:-runs/sift_sel}
+THETAS=${THETAS:-0.2}
+mkdir -p "$R"
+source "$(dirname "$0")/candidate_helpers.sh"  # in_order
+score() {  # name, matcher, weights ("" for the ratio test), θ ("" for the ratio test)
+  local n=$1 m=$2 w=$3 t=$4 extra=() o
+  [ -n "$w" ] && extra=(--weights "$w" --match-threshold "$t")
+  for set in val:data/rootsift/val.h5 hard_val:data/rootsift_hard/hard_val.h5; do
+    [ -f "$R/${set%%:*}_$n.json" ] || samcli eval homography --data "${set#*:}" --matcher "$m" \
+        --out "$R/${set%%:*}_$n.json" "${extra[@]}" >/dev/null
+  done
+  for o in "" _sw; do
+    [ -f "$R/depth${o}_$n.json" ] || samcli eval depth-pairs --data "$(in_order "$o" data/parallax_val/val_rootsift.h5)" \
+        --matcher "$m" --out "$R/depth${o}_$n.json" "${extra[@]}" >/dev/null
+  done
+}
+names=(nn-ratio)
+score nn-ratio nn-ratio "" ""
+for arg in "$@"; do
+  for t in $THETAS; do
+    score "${arg%%=*}_t$t" sam "${arg#*=}" "$t"
+    names+=("${arg%%=*}_t$t")
+  done
+done
+python - "$R" "${names[@]}" <<'PY'
+import json, sys
+from pathlib import Path
+
+R = Path(sys.argv[1])
+def summary(name):
+    return json.loads((R / name).read_text())["summary"]
+print("| candidate | val F1 / AUC@10 px | hard val F1 / AUC@10 px | depth pose AUC@10, GT F1 |")
+print("|---|---|---|---|")
+for n in sys.argv[2:]:
+    v, h = summary(f"val_{n}.json"), summary(f"hard_val_{n}.json")
+    d = [summary(f"depth{o}_{n}.json") for o in ("", "_sw")]
+    pose = sum(x["auc"]["10"] for x in d) / 2
+    f1 = sum(x["gt_f1"] for x in d) / 2
+    print(f"| {n} | {v['f1']:.1f} / {v['auc@10px']:.1f} | {h['f1']:.1f} / {h['auc@10px']:.1f} | {pose:.1f}, {f1:.1f} |")
+PY
