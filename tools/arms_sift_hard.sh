@@ -5,11 +5,12 @@
 #         preset's 0.7: the one sampler setting in which the hard pairs differ from the training pairs)
 #   tight base's data, its homography pairs relabelled without the ignore band (unmatched beyond 3 px instead of
 #         5 px, data.ground_truth_px): a match 3-5 px off, which the evaluation counts as wrong, is penalised
-# Both start from r3 (weights/previous/sam_sift_r3.safetensors, shipped when this ran); in-loop validation on the split's 150 held-out pairs.
+# They start from INIT (default r3, weights/previous/sam_sift_r3.safetensors, for r4); in-loop validation on the split's 150 held-out pairs.
 #   bash tools/arms_sift_hard.sh                      # both arms (r4: both stopped at step 350, 75 min)
 #   ARMS=hard THREADS=2 bash tools/arms_sift_hard.sh --resume   # one arm on both cores, from its last checkpoint
 #   INIT=weights/sam_sift.safetensors R=runs/sift_r4_on ARMS="base tight" STEPS=500 bash tools/arms_sift_hard.sh
-#                                                     # r4 trained on, with and without the ignore band (r5)
+#                                                     # r4 trained on, with and without the ignore band (r5:
+#                                                     # both arms ran the 500 steps, 86 min; tight released)
 # Data of the hard arm (6 min on both cores) and the hard validation pairs used to choose between the arms (the
 # held-out photos, seed 2; the hard pairs of Results are seed 1):
 #   samcli prepare homography --images data/train_photos --features rootsift --preset hard \
