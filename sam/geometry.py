@@ -55,6 +55,12 @@ def matches_from_distance(dist: np.ndarray, positive_px: float = 3.0, negative_p
     return gt0, gt1
 
 
+def homography_ground_truth(kpts0: np.ndarray, kpts1: np.ndarray, H_0to1: np.ndarray, positive_px=3.0,
+                            negative_px=5.0):
+    """gt_matches0 [M], gt_matches1 [N]: mutual nearest under symmetric reprojection (DESIGN.md)."""
+    return matches_from_distance(symmetric_reprojection_distance(kpts0, kpts1, H_0to1), positive_px, negative_px)
+
+
 def homography_corner_error(H_est: np.ndarray | None, H_gt: np.ndarray, width: int, height: int) -> float:
     """Mean distance of the four image corners mapped by the estimated and the true homography."""
     if H_est is None:

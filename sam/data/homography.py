@@ -10,7 +10,7 @@ from dataclasses import asdict, dataclass
 import cv2
 import numpy as np
 
-from ..geometry import matches_from_distance, symmetric_reprojection_distance
+from ..geometry import homography_ground_truth
 
 
 @dataclass
@@ -120,12 +120,6 @@ def photometric_augment(img: np.ndarray, strength: float, rng: np.random.Generat
     return out
 
 
-def ground_truth(kpts0: np.ndarray, kpts1: np.ndarray, H_0to1: np.ndarray, positive_px=3.0, negative_px=5.0):
-    """gt_matches0 [M], gt_matches1 [N]: mutual nearest under symmetric reprojection (DESIGN.md)."""
-    dist = symmetric_reprojection_distance(kpts0, kpts1, H_0to1)
-    return matches_from_distance(dist, positive_px, negative_px)
-
-
 def make_pair(photo_gray: np.ndarray, cfg: HomographyConfig, extractor, num_keypoints: int, rng: np.random.Generator):
     """One training pair from a grayscale photo: images, features, H_0to1 and ground truth."""
     H0, H1, H_0to1 = sample_pair_geometry((photo_gray.shape[1], photo_gray.shape[0]), cfg, rng)
@@ -135,7 +129,7 @@ def make_pair(photo_gray: np.ndarray, cfg: HomographyConfig, extractor, num_keyp
     img1 = photometric_augment(img1, cfg.photometric, rng)
     f0 = extractor.extract(img0, pad_to=num_keypoints, rng=rng)
     f1 = extractor.extract(img1, pad_to=num_keypoints, rng=rng)
-    gt0, gt1 = ground_truth(f0.keypoints, f1.keypoints, H_0to1, cfg.positive_px, cfg.negative_px)
+    gt0, gt1 = homography_ground_truth(f0.keypoints, f1.keypoints, H_0to1, cfg.positive_px, cfg.negative_px)
     return {
         "image0": img0, "image1": img1, "H_0to1": H_0to1.astype(np.float64), "H_src0": H0, "H_src1": H1,
         "keypoints0": f0.keypoints, "keypoints1": f1.keypoints,

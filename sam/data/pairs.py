@@ -7,7 +7,7 @@ import h5py
 import numpy as np
 import torch
 
-from ..geometry import matches_from_distance, symmetric_reprojection_distance
+from ..geometry import homography_ground_truth
 from .prepare import SCHEMA_VERSION
 
 # written by sam.data.teacher (kept here so that reading a pair file needs no teacher code)
@@ -84,9 +84,8 @@ class PairDataset(torch.utils.data.Dataset):
         for k in ("descriptors0", "descriptors1", "keypoints0", "keypoints1", "scores0", "scores1"):
             item[k] = item[k].float()
         if self.ground_truth_px is not None and "H_0to1" in item:
-            dist = symmetric_reprojection_distance(item["keypoints0"].numpy(), item["keypoints1"].numpy(),
-                                                   item["H_0to1"].numpy())
-            gt0, gt1 = matches_from_distance(dist, *self.ground_truth_px)
+            gt0, gt1 = homography_ground_truth(item["keypoints0"].numpy(), item["keypoints1"].numpy(),
+                                               item["H_0to1"].numpy(), *self.ground_truth_px)
             item["gt_matches0"], item["gt_matches1"] = torch.from_numpy(gt0), torch.from_numpy(gt1)
         item["image_size"] = torch.tensor(image_sizes(g)[0])
         return item

@@ -17,8 +17,9 @@ import h5py
 import numpy as np
 import torch
 
+from ..geometry import homography_ground_truth
 from ..io.images import ImageError, decode_image
-from .homography import HomographyConfig, ground_truth, sample_pair_geometry
+from .homography import HomographyConfig, sample_pair_geometry
 from .pairs import open_pairs
 from .prepare import source_size
 
@@ -138,8 +139,8 @@ class ViewPairDataset(torch.utils.data.Dataset):
             self._file = h5py.File(self.path, "r")
         va, vb, H = self.plan[i]
         a, b = self._view(va), self._view(vb)
-        gt0, gt1 = ground_truth(a["keypoints"].numpy(), b["keypoints"].numpy(), H,
-                                self.cfg.positive_px, self.cfg.negative_px)
+        gt0, gt1 = homography_ground_truth(a["keypoints"].numpy(), b["keypoints"].numpy(), H,
+                                           self.cfg.positive_px, self.cfg.negative_px)
         item = {f"{name}{j}": v[name] for j, v in ((0, a), (1, b)) for name in ("keypoints", "scores", "descriptors")}
         item.update(gt_matches0=torch.from_numpy(gt0), gt_matches1=torch.from_numpy(gt1),
                     H_0to1=torch.from_numpy(H.astype(np.float64)),
