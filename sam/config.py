@@ -21,6 +21,9 @@ DEFAULT_CONFIG = {
         "val_pairs": 200,        # pairs used for the periodic validation
         "ground_truth_px": None,  # [positive, negative]: training homography pairs relabelled at these radii
                                   # (stored: 3, 5 px; between them a keypoint is ignored by the loss)
+        "ground_truth_ties": "index",  # keypoints at one position (SIFT's orientation twins) in the training
+                                       # homography pairs' labels: "index" (the first one, as stored) or
+                                       # "descriptor" (relabelled: paired by descriptor similarity)
         "mask_padding": False,   # hide the random padding keypoints (score 0) from the model and the loss
         "batch_by_part": False,  # with several training files, every batch from one file: no padding of
                                  # 512-keypoint pairs to another file's 1024 (sam.train.loop.BatchOrder)

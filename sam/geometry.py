@@ -55,10 +55,22 @@ def matches_from_distance(dist: np.ndarray, positive_px: float = 3.0, negative_p
     return gt0, gt1
 
 
+# Below any keypoint precision and any radius: the descriptor term of `homography_ground_truth` only orders ties.
+TIE_BREAK_PX = 1e-3
+
+
 def homography_ground_truth(kpts0: np.ndarray, kpts1: np.ndarray, H_0to1: np.ndarray, positive_px=3.0,
-                            negative_px=5.0):
-    """gt_matches0 [M], gt_matches1 [N]: mutual nearest under symmetric reprojection (DESIGN.md)."""
-    return matches_from_distance(symmetric_reprojection_distance(kpts0, kpts1, H_0to1), positive_px, negative_px)
+                            negative_px=5.0, desc0: np.ndarray | None = None, desc1: np.ndarray | None = None):
+    """gt_matches0 [M], gt_matches1 [N]: mutual nearest under symmetric reprojection (DESIGN.md).
+
+    Keypoints at one position (SIFT puts one per dominant orientation there) tie, and argmin gives them to the
+    first index, whatever their descriptors. With L2-normalised descriptors desc0 [M, D], desc1 [N, D], ties go
+    to the most similar descriptors instead: TIE_BREAK_PX * (1 - cosine) / 2 is added to each distance."""
+    dist = symmetric_reprojection_distance(kpts0, kpts1, H_0to1)
+    if desc0 is not None and desc1 is not None and dist.size:
+        cosine = np.asarray(desc0, np.float64) @ np.asarray(desc1, np.float64).T
+        dist = dist + TIE_BREAK_PX * (1.0 - cosine) / 2.0
+    return matches_from_distance(dist, positive_px, negative_px)
 
 
 def homography_corner_error(H_est: np.ndarray | None, H_gt: np.ndarray, width: int, height: int) -> float:

@@ -167,3 +167,48 @@ def test_relabelling_at_other_radii(tiny_pairs):
     assert n_relabelled > 0, "the tiny pairs should have keypoints in the 3-5 px band"
     with pytest.raises(ValueError, match="positive <= negative"):
         PairDataset(train, ground_truth_px=(3.0, 2.0))
+
+
+def test_ties_paired_by_descriptor():
+    """Two keypoints at one position in each image (SIFT's orientation twins), the second of image 0 described like
+    the first of image 1: by index the first twins pair up (and the second ones, not mutual, are ignored); by
+    descriptor both twins pair with their look-alikes, and a keypoint with no twin keeps its label."""
+    from sam.geometry import homography_ground_truth
+
+    kpts0 = np.array([[10.0, 10.0], [10.0, 10.0], [50.0, 40.0]])
+    kpts1 = kpts0 + 1.0
+    H = np.array([[1.0, 0, 1.0], [0, 1.0, 1.0], [0, 0, 1.0]])
+    desc = np.eye(3)
+    desc0, desc1 = desc[[0, 1, 2]], desc[[1, 0, 2]]
+    by_index = homography_ground_truth(kpts0, kpts1, H, 3.0, 3.0)
+    by_descriptor = homography_ground_truth(kpts0, kpts1, H, 3.0, 3.0, desc0, desc1)
+    assert by_index[0].tolist() == [0, -2, 2] and by_index[1].tolist() == [0, -2, 2]
+    assert by_descriptor[0].tolist() == [1, 0, 2] and by_descriptor[1].tolist() == [1, 0, 2]
+
+
+def test_relabelling_ties_by_descriptor(tiny_pairs):
+    """PairDataset(ties_by_descriptor=True) on real RootSIFT pairs: a keypoint without a co-located twin on either
+    side keeps its stored label, every positive among twins is its descriptor-best twin, and no positive is lost."""
+    from sam.data.pairs import PairDataset
+
+    train, _ = tiny_pairs
+    stored, tied = PairDataset(train), PairDataset(train, ties_by_descriptor=True)
+    n_twin_positives = 0
+    for i in range(len(stored)):
+        a, b = stored[i], tied[i]
+        k0, k1 = a["keypoints0"].numpy(), a["keypoints1"].numpy()
+        d0, d1 = a["descriptors0"].numpy(), a["descriptors1"].numpy()
+        twins0 = (np.linalg.norm(k0[:, None] - k0[None], axis=-1) == 0).sum(1) > 1
+        twins1 = (np.linalg.norm(k1[:, None] - k1[None], axis=-1) == 0).sum(1) > 1
+        old, new = a["gt_matches0"].numpy(), b["gt_matches0"].numpy()
+        alone = ~twins0 & ~(twins1[np.maximum(old, 0)] & (old >= 0)) & ~(twins1[np.maximum(new, 0)] & (new >= 0))
+        assert (old[alone] == new[alone]).all()
+        assert (new >= 0).sum() >= (old >= 0).sum()
+        for j in np.nonzero(new >= 0)[0]:
+            same_place = np.nonzero((k1 == k1[new[j]]).all(1))[0]
+            if len(same_place) > 1:
+                n_twin_positives += 1
+                assert new[j] == same_place[np.argmax(d1[same_place] @ d0[j])]
+        back = b["gt_matches1"].numpy()
+        assert (back[new[new >= 0]] == np.nonzero(new >= 0)[0]).all() and (back >= 0).sum() == (new >= 0).sum()
+    assert n_twin_positives > 0, "the tiny RootSIFT pairs should have orientation twins"

@@ -51,13 +51,19 @@ class PairDataset(torch.utils.data.Dataset):
 
     `ground_truth_px` (positive, negative): the ground truth of homography pairs is recomputed from H_0to1 at
     these radii instead of read (`prepare homography` stores 3, 5 px); depth pairs keep their stored labels,
-    which need the depth maps."""
+    which need the depth maps. `ties_by_descriptor`: recomputed so that keypoints at one position (SIFT's
+    orientation twins) are paired by descriptor similarity, not by index (sam.geometry.homography_ground_truth);
+    at the stored radii unless `ground_truth_px` says others."""
 
-    def __init__(self, path, max_pairs: int | None = None, ground_truth_px: tuple[float, float] | None = None):
+    def __init__(self, path, max_pairs: int | None = None, ground_truth_px: tuple[float, float] | None = None,
+                 ties_by_descriptor: bool = False):
         self.path = str(path)
         if ground_truth_px is not None and not 0 < ground_truth_px[0] <= ground_truth_px[1]:
             raise ValueError(f"ground-truth radii need 0 < positive <= negative, got {tuple(ground_truth_px)}")
+        if ties_by_descriptor and ground_truth_px is None:
+            ground_truth_px = (3.0, 5.0)
         self.ground_truth_px = ground_truth_px
+        self.ties_by_descriptor = ties_by_descriptor
         with open_pairs(self.path) as f:
             self.keys = sorted(f["pairs"].keys())
             self.attrs = dict(f.attrs)
@@ -84,8 +90,10 @@ class PairDataset(torch.utils.data.Dataset):
         for k in ("descriptors0", "descriptors1", "keypoints0", "keypoints1", "scores0", "scores1"):
             item[k] = item[k].float()
         if self.ground_truth_px is not None and "H_0to1" in item:
+            descriptors = ((item["descriptors0"].numpy(), item["descriptors1"].numpy()) if self.ties_by_descriptor
+                           else (None, None))
             gt0, gt1 = homography_ground_truth(item["keypoints0"].numpy(), item["keypoints1"].numpy(),
-                                               item["H_0to1"].numpy(), *self.ground_truth_px)
+                                               item["H_0to1"].numpy(), *self.ground_truth_px, *descriptors)
             item["gt_matches0"], item["gt_matches1"] = torch.from_numpy(gt0), torch.from_numpy(gt1)
         item["image_size"] = torch.tensor(image_sizes(g)[0])
         return item

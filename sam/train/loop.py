@@ -16,7 +16,7 @@ import torch
 
 from ..cancel import check_cancelled
 from ..config import dump_config
-from ..data import build_dataset
+from ..data import GROUND_TRUTH_TIES, build_dataset
 from ..data.augment import augment_pairs, check_conf as check_augment_conf
 from ..data.augment import default_conf as augment_default_conf
 from ..data.pairs import collate, ignore_padding, to_model_input
@@ -231,10 +231,14 @@ class Trainer:
         dev = tc["device"]
         self.device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if dev == "auto" else dev)
         torch.manual_seed(tc["seed"] + self.rank)
-        gt_px = cfg["data"].get("ground_truth_px")  # runs saved before it existed resume without it
+        gt_px = cfg["data"].get("ground_truth_px")  # runs saved before these existed resume without them
+        ties = cfg["data"].get("ground_truth_ties") or "index"
+        if ties not in GROUND_TRUTH_TIES:
+            raise ValueError(f"data.ground_truth_ties must be one of {', '.join(GROUND_TRUTH_TIES)}, got {ties!r}")
         self.train_set = build_dataset(cfg["data"]["train"], cfg, cfg["data"]["max_train_pairs"],
                                        recombine=cfg["data"]["recombine"]["enabled"],
-                                       ground_truth_px=tuple(float(v) for v in gt_px) if gt_px else None)
+                                       ground_truth_px=tuple(float(v) for v in gt_px) if gt_px else None,
+                                       ties_by_descriptor=ties == "descriptor")
         self.val_set = build_dataset(cfg["data"]["val"], cfg) if cfg["data"]["val"] else None
         # runs saved before data.augment existed resume without it
         self.augment = {**augment_default_conf, **(cfg["data"].get("augment") or {})}
