@@ -1,6 +1,8 @@
 """Adaptive depth and width at inference (sam.model.adaptive): the copied heads give pretrained LightGlue's own
 confidences, heads that never fire leave the output exactly as without them, a pruned keypoint is never matched and
 the output keeps its full size, early stopping runs fewer layers, and configs that cannot work are one clear error."""
+import copy
+
 import pytest
 import torch
 
@@ -179,3 +181,69 @@ def test_release_with_width_confidence_adds_lightglues_heads_and_refuses_other_m
                        capture_output=True, text=True, cwd=root)
     assert r.returncode != 0 and "not a LightGlue start" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "no.safetensors").exists()
+
+
+def _deterministic_training(monkeypatch):
+    """Training mode without the Gumbel noise of the hard group assignment, so two forwards can be compared."""
+    import sam.model.grouping as grouping
+
+    monkeypatch.setattr(grouping, "gumbel_like", torch.zeros_like)
+
+
+@pytest.mark.parametrize("bidirectional", [False, True])
+def test_deep_supervision_scores_every_layer_as_the_truncated_model(pair_factory, monkeypatch, bidirectional):
+    """Layer i's assignment under deep supervision is what the same weights give with only layers 1..i (the head
+    shared), and "total" is the mean of every layer's Loss_m + lambda_g Loss_g; without it the loss is the last
+    layer's alone."""
+    _deterministic_training(monkeypatch)
+    model = structured_model(**ADAPTIVE, deep_supervision=True, bidirectional=bidirectional).train()
+    data, gt0, gt1 = pair_factory(B=2, M=40, N=36, dim=32, seed=3, outliers=0.2)
+    gt = {"gt_matches0": gt0, "gt_matches1": gt1}
+    out = model(data)
+    assert len(out["layers"]) == 3
+    totals = []
+    for i, layer in enumerate(out["layers"]):
+        truncated = _with(copy.deepcopy(model), deep_supervision=False)
+        truncated.layers = truncated.layers[:i + 1]
+        ref = truncated(data)
+        assert torch.allclose(layer["log_assignment"], ref["log_assignment"], atol=1e-5)
+        totals.append(truncated.loss(ref, gt)["total"])
+    plain = _with(copy.deepcopy(model), deep_supervision=False)
+    last = plain(data)
+    assert "layers" not in last and torch.allclose(out["log_assignment"], last["log_assignment"])
+    totals.append(plain.loss(last, gt)["total"])
+    losses = model.loss(out, gt)
+    matching = losses["total"] - losses["adaptive"]
+    assert torch.allclose(matching, torch.stack(totals).mean(0), atol=1e-4)
+    assert not torch.allclose(matching, totals[-1])
+
+
+def test_deep_supervision_trains_the_heads_on_their_own_loss(pair_factory, monkeypatch):
+    """With adaptive_heads the heads' loss reaches the heads only (they read detached tokens), the matching loss
+    never reaches them, and its targets are LightGlue's: a layer whose assignment is the final one makes every
+    keypoint confident (BCE against 1), a keypoint the final output matches is matchable."""
+    from sam.model.losses import matchability_loss, token_confidence_loss
+
+    _deterministic_training(monkeypatch)
+    model = structured_model(**ADAPTIVE, deep_supervision=True).train()
+    data, gt0, gt1 = pair_factory(B=2, M=40, N=36, dim=32, seed=3, outliers=0.2)
+    out = model(data)
+    losses = model.loss(out, {"gt_matches0": gt0, "gt_matches1": gt1})
+    heads = set(n for n, _ in model.adaptive.named_parameters(prefix="adaptive"))
+    params = dict(model.named_parameters())
+    torch.autograd.backward(losses["adaptive"].sum(), inputs=list(params.values()), retain_graph=True)
+    reached = {n for n, p in params.items() if p.grad is not None and p.grad.abs().sum() > 0}
+    assert reached == heads
+    model.zero_grad(set_to_none=True)
+    (losses["total"] - losses["adaptive"]).sum().backward()
+    assert all(params[n].grad is None or not params[n].grad.any() for n in heads)
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for n, p in params.items() if n.startswith("layers.0."))
+
+    logits = torch.tensor([[2.0, -1.0, 0.5]])
+    valid = torch.ones(1, 3, dtype=torch.bool)
+    la = torch.randn(1, 4, 4)
+    softplus = torch.nn.functional.softplus
+    assert torch.allclose(token_confidence_loss(logits, logits, la, la, valid, valid), softplus(-logits).mean(-1))
+    matched = torch.tensor([[0, -1, 2]])
+    expected = torch.stack([softplus(-logits[0, 0]), softplus(logits[0, 1]), softplus(-logits[0, 2])]).mean()
+    assert torch.allclose(matchability_loss(logits, logits, matched, matched, valid, valid), expected)

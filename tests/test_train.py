@@ -279,3 +279,22 @@ def test_equal_time_curve_joins_stages_on_one_clock(tmp_path):
         d.mkdir()
         (d / "metrics.jsonl").write_text("".join(json.dumps(m) + "\n" for m in lines))
     assert arm_curve([a, b]) == [(1.0, 20, 60.0), (1.0, 0, 61.0), (5.0, 10, 70.0)]
+
+
+def test_deep_supervision_trains_the_adaptive_heads(tiny_pairs, tmp_path):
+    """model.deep_supervision with adaptive_heads in `samcli train`: finite losses, and the heads, which only their
+    own loss reaches, move from their initial values; the run's saved weights keep them."""
+    train, _ = tiny_pairs
+    run = tmp_path / "deep"
+    overrides = ["--set", "model.n_layers=3", "--set", "model.deep_supervision=true", "--set", "model.adaptive_heads=true"]
+    base = ["train", "--config", str(TINY), "--data", str(train), "--quiet", "--set", "train.num_threads=1", *overrides]
+    r = CliRunner().invoke(app, base + ["--out", str(run), "--max-steps", "4"])
+    assert r.exit_code == 0, r.output
+    assert len(_losses(run)) == 4 and all(np.isfinite(v) for v in _losses(run).values())
+    # lr 0: the same seed's initial weights
+    r = CliRunner().invoke(app, base + ["--out", str(tmp_path / "start"), "--max-steps", "1", "--set", "train.lr=0.0"])
+    assert r.exit_code == 0, r.output
+    start = load_sam(tmp_path / "start" / "model.safetensors")[0].state_dict()
+    trained = load_sam(run / "model.safetensors")[0].state_dict()
+    heads = [k for k in trained if k.startswith("adaptive.")]
+    assert len(heads) == 8 and all(not torch.equal(trained[k], start[k]) for k in heads)

@@ -7,8 +7,9 @@ final assignment, and a matchability head how likely the keypoint is to be match
 - width: a keypoint that is confident and whose matchability is below 1 - `width_confidence` leaves the layers
   (cut out for one pair, as in LightGlue; masked in a batch): it is no longer attended to, and it is left unmatched.
 Both heads are LightGlue-ALIKED's own (`sam.model.lightglue_start` copies them), so they only fit a SAM whose
-transformer is LightGlue's; they are not trained by SAM's loss. README "Adaptive inference" has the measured
-speed and the matches it costs.
+transformer is LightGlue's, unless they are trained with it (`deep_supervision` with `adaptive_heads`:
+sam.model.losses.token_confidence_loss, matchability_loss). README "Adaptive inference" has the measured speed and the
+matches it costs.
 """
 from __future__ import annotations
 
@@ -50,13 +51,21 @@ class AdaptiveHeads(nn.Module):
         self.token_confidence = nn.ModuleList([nn.Linear(dim, 1) for _ in range(n_layers - 1)])
         self.matchability = nn.ModuleList([nn.Linear(dim, 1) for _ in range(n_layers - 1)])
 
+    def confidence_logits(self, layer: int, f: torch.Tensor) -> torch.Tensor:
+        """f [B, M, C] image tokens after `layer` -> [B, M] logits."""
+        return self.token_confidence[layer](f).float().squeeze(-1)
+
+    def matchable_logits(self, layer: int, f: torch.Tensor) -> torch.Tensor:
+        """f [B, M, C] image tokens after `layer` -> [B, M] logits."""
+        return self.matchability[layer](f).float().squeeze(-1)
+
     def confidence(self, layer: int, f: torch.Tensor) -> torch.Tensor:
         """f [B, M, C] image tokens after `layer` -> [B, M] in (0, 1)."""
-        return torch.sigmoid(self.token_confidence[layer](f).float()).squeeze(-1)
+        return torch.sigmoid(self.confidence_logits(layer, f))
 
     def matchable(self, layer: int, f: torch.Tensor) -> torch.Tensor:
         """f [B, M, C] image tokens after `layer` -> [B, M] in (0, 1)."""
-        return torch.sigmoid(self.matchability[layer](f).float()).squeeze(-1)
+        return torch.sigmoid(self.matchable_logits(layer, f))
 
 
 class ActiveTokens:

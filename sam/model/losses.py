@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 
 
 def _masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -62,3 +63,26 @@ def distillation_loss(log_assignment: torch.Tensor, data: dict) -> torch.Tensor:
     n0 = (data["teacher_idx0"] >= 0).any(-1).sum(-1).clamp(min=1)
     n1 = (data["teacher_idx1"] >= 0).any(-1).sum(-1).clamp(min=1)
     return rows.sum(-1) / n0 + cols.sum(-1) / n1
+
+
+def token_confidence_loss(logits0: torch.Tensor, logits1: torch.Tensor, log_p_layer: torch.Tensor,
+                          log_p_final: torch.Tensor, valid0: torch.Tensor, valid1: torch.Tensor) -> torch.Tensor:
+    """LightGlue's: a keypoint is confident after a layer when that layer's assignment already gives it the final
+    one (row or column argmax, dustbin included). BCE of the confidence logits [B, M] / [B, N] (of detached
+    tokens) against it, mean over the valid keypoints [B, M] / [B, N] bool of each image, the two averaged -> [B]."""
+    M, N = logits0.shape[1], logits1.shape[1]
+    same0 = log_p_layer[:, :M, :].argmax(-1) == log_p_final[:, :M, :].argmax(-1)
+    same1 = log_p_layer[:, :, :N].argmax(1) == log_p_final[:, :, :N].argmax(1)
+    bce0 = F.binary_cross_entropy_with_logits(logits0, same0.to(logits0), reduction="none")
+    bce1 = F.binary_cross_entropy_with_logits(logits1, same1.to(logits1), reduction="none")
+    return (_masked_mean(bce0, valid0) + _masked_mean(bce1, valid1)) / 2
+
+
+def matchability_loss(logits0: torch.Tensor, logits1: torch.Tensor, matches0: torch.Tensor, matches1: torch.Tensor,
+                      valid0: torch.Tensor, valid1: torch.Tensor) -> torch.Tensor:
+    """Matchability for point pruning: whether the final output matches the keypoint (matches0 [B, M] >= 0), so
+    that pruning a keypoint the head calls unmatchable does not change the result. BCE of the logits, as
+    token_confidence_loss -> [B]."""
+    bce0 = F.binary_cross_entropy_with_logits(logits0, (matches0 >= 0).to(logits0), reduction="none")
+    bce1 = F.binary_cross_entropy_with_logits(logits1, (matches1 >= 0).to(logits1), reduction="none")
+    return (_masked_mean(bce0, valid0) + _masked_mean(bce1, valid1)) / 2

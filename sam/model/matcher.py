@@ -16,7 +16,7 @@ from .adaptive import ActiveTokens, AdaptiveHeads, confidence_threshold, points_
 from .attention import MultiLevelAttentionLayer, SequentialAttentionLayer
 from .encoding import RotaryPositions, WavePositionEncoder, normalize_keypoints
 from .grouping import GroupTokenSelection, TokenGrouping
-from .losses import group_loss, match_loss
+from .losses import group_loss, match_loss, matchability_loss, token_confidence_loss
 from .score import multi_level_scores
 from .sinkhorn import exp_optimal_transport, log_optimal_transport
 
@@ -67,6 +67,10 @@ default_conf = {
                                  # as soft retrieval by descriptor similarity (logits ~ gain^2 cos / (H sqrt(d)));
                                  # 0: torch's init, whose logits on unit-norm descriptors are ~0.02: uniform attention
     "lambda_group": 1.0,         # weight of Loss_g
+    "deep_supervision": False,   # training: the loss after every layer too, SAM's head (grouping, score, optimal
+                                 # transport) shared by all layers, averaged; with adaptive_heads the confidence and
+                                 # matchability heads learn from it (LightGlue's; not in the paper): what early
+                                 # stopping (depth_confidence) needs, since it runs the head on a middle layer's tokens
 }
 
 
@@ -206,7 +210,9 @@ class SAM(nn.Module):
         Returns matches0 [B, M] / matches1 [B, N] (-1 unmatched), matching_scores0/1,
             log_assignment [B, M+1, N+1], group_probs0 [B, M, k] / group_probs1, groups0 [B, M] / groups1,
             log_group_probs0/1 (for the loss), group_tokens0/1 [B, k, C], stop (layers run: fewer with
-            depth_confidence), kept0 [B, M] / kept1 [B, N] (with width_confidence on one pair: not pruned).
+            depth_confidence), kept0 [B, M] / kept1 [B, N] (with width_confidence on one pair: not pruned);
+            in training with deep_supervision, "layers": one dict per layer but the last (log_assignment,
+            log_group_probs0/1, tokens0 [B, M, C] / tokens1: that layer's image tokens).
         """
         inference = not self.training and not torch.is_grad_enabled()
         fast = inference and self.conf["fast_inference"]
@@ -220,8 +226,10 @@ class SAM(nn.Module):
             scores, parts = self._network(data, fast)
             if self.conf["bidirectional"]:
                 # each order's scores carry its own group term; the returned group outputs are the given order's
-                reverse, _ = self._network({"image0": data["image1"], "image1": data["image0"]}, fast)
+                reverse, reverse_parts = self._network({"image0": data["image1"], "image1": data["image0"]}, fast)
                 scores = 0.5 * (scores + reverse.transpose(1, 2))
+                for layer, back in zip(parts.get("layers", []), reverse_parts.get("layers", [])):
+                    layer["scores"] = 0.5 * (layer["scores"] + back["scores"].transpose(1, 2))
         mask0, mask1 = data["image0"].get("mask"), data["image1"].get("mask")
         if "kept0" in parts:  # pruned keypoints take no part in the assignment: unmatched
             mask0 = parts["kept0"] if mask0 is None else mask0 & parts["kept0"]
@@ -237,6 +245,9 @@ class SAM(nn.Module):
         transport = exp_optimal_transport if mode == "exp" else log_optimal_transport
         with torch.autocast(scores.device.type, enabled=False):  # optimal transport always in fp32
             log_p = transport(scores.float(), self.dustbin.float(), iters, mask0, mask1, tol)
+            for layer in parts.get("layers", []):
+                layer["log_assignment"] = transport(layer.pop("scores").float(), self.dustbin.float(), iters, mask0,
+                                                    mask1, tol)
         m0, m1, s0, s1 = filter_matches(log_p, self.conf["match_threshold"], mask0, mask1)
         return {"matches0": m0, "matches1": m1, "matching_scores0": s0, "matching_scores1": s1,
                 "log_assignment": log_p, **parts}
@@ -261,10 +272,26 @@ class SAM(nn.Module):
                 mask0 = extra["kept0"] if mask0 is None else mask0 & extra["kept0"]
                 mask1 = extra["kept1"] if mask1 is None else mask1 & extra["kept1"]
         else:
-            for layer in self.layers:
+            deep = self.training and self.conf["deep_supervision"]
+            layers = []  # deep supervision: every layer's output but the last's, through the same head
+            for i, layer in enumerate(self.layers):
                 x0, x1 = layer(x0, x1, tmask0, tmask1, fast=fast, flash_cross=flash_cross, rope0=rope0, rope1=rope1)
+                if deep and i < len(self.layers) - 1:
+                    scores, head = self._head(x0[:, :M], x0[:, M:], x1[:, :N], x1[:, N:], mask0, mask1)
+                    layers.append({"scores": scores, "log_group_probs0": head["log_group_probs0"],
+                                   "log_group_probs1": head["log_group_probs1"],
+                                   "tokens0": x0[:, :M], "tokens1": x1[:, :N]})
+            if deep:
+                extra["layers"] = layers
             f0, g0 = x0[:, :M], x0[:, M:]
             f1, g1 = x1[:, :N], x1[:, N:]
+        scores, head = self._head(f0, g0, f1, g1, mask0, mask1)
+        return scores, {**head, **extra}
+
+    def _head(self, f0, g0, f1, g1, mask0, mask1):
+        """Token grouping and the multi-level score of image tokens f0 [B, M, C] / f1 [B, N, C] and group tokens
+        g0 / g1 [B, k, C] -> scores [B, M, N] and the group outputs."""
+        B, M, N = f0.shape[0], f0.shape[1], f1.shape[1]
         g0, probs0, logp0, _ = self.grouping(f0, g0, mask0)
         g1, probs1, logp1, _ = self.grouping(f1, g1, mask1)
 
@@ -283,7 +310,7 @@ class SAM(nn.Module):
             "log_group_probs0": logp0, "log_group_probs1": logp1,
             "groups0": probs0.argmax(-1) if M else torch.zeros(B, 0, dtype=torch.long, device=f0.device),
             "groups1": probs1.argmax(-1) if N else torch.zeros(B, 0, dtype=torch.long, device=f1.device),
-            "group_tokens0": g0, "group_tokens1": g1, **extra,
+            "group_tokens0": g0, "group_tokens1": g1,
         }
 
     def _adaptive_layers(self, x0, x1, tmask0, tmask1, rope0, rope1, M: int, N: int):
@@ -317,8 +344,35 @@ class SAM(nn.Module):
 
     def loss(self, pred: dict, data: dict) -> dict:
         """Loss_m + lambda_g Loss_g per pair. data: gt_matches0 [B, M], gt_matches1 [B, N]
-        (index, -1 unmatched, -2 ignored). -> {"total", "match", "group"} each [B]."""
+        (index, -1 unmatched, -2 ignored). -> {"total", "match", "group"} each [B], the last layer's.
+
+        With pred["layers"] (deep supervision) "total" is the mean of every layer's Loss_m + lambda_g Loss_g, as
+        LightGlue weighs its layers (gamma 1), + "adaptive" (with adaptive_heads: the confidence and matchability
+        heads' BCE, averaged over the middle layers; it reaches the heads only); "layer_match" [L - 1, B] is each
+        middle layer's Loss_m."""
         gt0, gt1 = data["gt_matches0"].long(), data["gt_matches1"].long()
         lm = match_loss(pred["log_assignment"], gt0, gt1)
         lg = group_loss(pred["log_group_probs0"], pred["log_group_probs1"], gt0, gt1)
-        return {"total": lm + self.conf["lambda_group"] * lg, "match": lm, "group": lg}
+        out = {"total": lm + self.conf["lambda_group"] * lg, "match": lm, "group": lg}
+        layers = pred.get("layers") or []
+        if not layers:
+            return out
+        layer_match = torch.stack([match_loss(layer["log_assignment"], gt0, gt1) for layer in layers])
+        layer_group = torch.stack([group_loss(layer["log_group_probs0"], layer["log_group_probs1"], gt0, gt1)
+                                   for layer in layers])
+        out["total"] = (out["total"] + (layer_match + self.conf["lambda_group"] * layer_group).sum(0)) / (len(layers) + 1)
+        out["layer_match"] = layer_match
+        if self.adaptive is not None:  # the heads read detached tokens: this loss reaches them only
+            valid0, valid1 = gt0 != -2, gt1 != -2  # the keypoints the match loss sees (padding is -2 when masked)
+            final = pred["log_assignment"].detach()
+            heads = torch.stack([
+                token_confidence_loss(self.adaptive.confidence_logits(i, layer["tokens0"].detach()),
+                                      self.adaptive.confidence_logits(i, layer["tokens1"].detach()),
+                                      layer["log_assignment"].detach(), final, valid0, valid1)
+                + matchability_loss(self.adaptive.matchable_logits(i, layer["tokens0"].detach()),
+                                    self.adaptive.matchable_logits(i, layer["tokens1"].detach()),
+                                    pred["matches0"], pred["matches1"], valid0, valid1)
+                for i, layer in enumerate(layers)])
+            out["adaptive"] = heads.mean(0)
+            out["total"] = out["total"] + out["adaptive"]
+        return out
