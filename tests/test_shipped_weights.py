@@ -58,8 +58,8 @@ def test_auto_dtype_keeps_the_fp32_matches_on_graf():
     """inference_dtype auto (bf16 autocast where the CPU has AMX/AVX512-BF16, else fp32) keeps >= 99 % of
     the fp32 reference's matches, and --dtype float32 is the reference. A match is the two image positions it joins:
     SIFT puts several keypoints at one position (one per dominant orientation: 416 of graf1's 1024), whose near-equal
-    assignment rows bf16 rounding may swap (r5: 98.1 % of the fp32 matches keep their keypoint indices and 99.5 %
-    their positions; r4 99.3 and 99.8 %). Measured in the CPU's bf16 only where it has AMX/AVX512-BF16 (else both fp32)."""
+    assignment rows bf16 rounding may swap (r6: 99.0 % of the fp32 matches keep their keypoint indices and 99.5 %
+    their positions; r5 98.1 and 99.5 %, r4 99.3 and 99.8 %). Measured in the CPU's bf16 only where it has AMX/AVX512-BF16 (else both fp32)."""
     from sam.matching import Matcher
 
     images = ASSETS / "graf1.png", ASSETS / "graf3.png"
@@ -75,5 +75,5 @@ def test_auto_dtype_keeps_the_fp32_matches_on_graf():
     same_positions = np.abs(p[:, None] - q[None]).max(-1) < 0.5  # [K_ref, K_auto]
     kept = same_positions.any(1).mean()
     assert kept >= 0.99, kept
-    # and adds few: ties broken the other way can pass the mutual check (r5: 7 new of 419, 4 of them correct)
+    # and adds few: ties broken the other way can pass the mutual check (r6: 2 new of 418; r5 7 of 419)
     assert (~same_positions.any(0)).sum() <= 0.02 * len(p), (len(p), len(q))

@@ -7,7 +7,7 @@
 #         5 px, data.ground_truth_px): a match 3-5 px off, which the evaluation counts as wrong, is penalised
 #   twins tight's labels with co-located keypoints (SIFT's orientation twins, 40 % of them) paired by descriptor
 #         instead of by index (data.ground_truth_ties=descriptor): 7 % of tight's positives join a keypoint to the
-#         twin whose descriptor is not the look-alike, and 9 % of the keypoints (twins not paired) are ignored
+#         twin whose descriptor is not the look-alike, and 6 % of the keypoints (twins not paired) are ignored
 # They start from INIT (default r3, weights/previous/sam_sift_r3.safetensors, for r4); in-loop validation on the split's 150 held-out pairs.
 #   bash tools/arms_sift_hard.sh                      # both arms (r4: both stopped at step 350, 75 min)
 #   ARMS=hard THREADS=2 bash tools/arms_sift_hard.sh --resume   # one arm on both cores, from its last checkpoint
@@ -16,6 +16,7 @@
 #                                                     # both arms ran the 500 steps, 86 min; tight released)
 #   INIT=weights/sam_sift.safetensors R=runs/sift_r5_on ARMS="tight twins" STEPS=600 bash tools/arms_sift_hard.sh
 #                                                     # r5 trained on, twins paired by index or by descriptor
+#                                                     # (r6: both stopped at step 500, 92 min; twins released)
 # Data of the hard arm (6 min on both cores) and the hard validation pairs used to choose between the arms (the
 # held-out photos, seed 2; the hard pairs of Results are seed 1):
 #   samcli prepare homography --images data/train_photos --features rootsift --preset hard \
