@@ -82,8 +82,13 @@ def user_errors(fn):
         except Terminated:
             err_console.print("terminated")
             sys.exit(143)
-        except USER_ERRORS as e:
-            fail(error_message(e))
+        except Exception as e:
+            if cancel_requested():  # a stop whose exception C code turned into another (h5py: TypeError in a write)
+                err_console.print("terminated")
+                sys.exit(143)
+            if isinstance(e, USER_ERRORS):
+                fail(error_message(e))
+            raise
 
     return wrapper
 

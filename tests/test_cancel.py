@@ -70,3 +70,27 @@ def test_training_stops_between_steps_and_keeps_its_checkpoint(tiny_pairs, tmp_p
     r = CliRunner().invoke(app, base + ["--max-steps", "10", "--resume"])
     assert r.exit_code == 0, r.output
     assert load_checkpoint(run / "checkpoint_last.safetensors")["step"] == 10
+
+
+def test_a_signal_exception_turned_into_another_still_ends_as_terminated(photo_dir, tmp_path, monkeypatch):
+    """SIGTERM inside h5py's attribute write reaches Python in a logging callback of its Cython code, which turns
+    the handler's exception into a TypeError: the stop request still ends the command as 'terminated', exit 143,
+    one line, and no output file or temporary is left."""
+    def write_then_fail_as_h5py_does(*args, **kwargs):
+        cancel.request_cancel()
+        raise TypeError("Operation not defined for data type class")
+
+    monkeypatch.setattr(prepare, "write_pairs", write_then_fail_as_h5py_does)
+    r = CliRunner().invoke(app, ["prepare", "homography", "--images", str(photo_dir), "--out", str(tmp_path / "t.h5"),
+                                 "--num-pairs", "20", "--min-texture", "10"])
+    assert r.exit_code == 143 and r.output.strip() == "terminated", r.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+    cancel.reset_cancel()  # without a stop request the same TypeError is a bug: it keeps its traceback
+
+    def fail_as_h5py_does(*args, **kwargs):
+        raise TypeError("Operation not defined for data type class")
+
+    monkeypatch.setattr(prepare, "write_pairs", fail_as_h5py_does)
+    r = CliRunner().invoke(app, ["prepare", "homography", "--images", str(photo_dir), "--out", str(tmp_path / "t.h5"),
+                                 "--num-pairs", "20", "--min-texture", "10"])
+    assert r.exit_code == 1 and isinstance(r.exception, TypeError)

@@ -12,8 +12,9 @@ def build_dataset(path, cfg: dict, max_pairs: int | None = None, recombine: bool
     applying to each.
 
     pairs: sam.data.pairs.PairDataset (h5 pair file; `ground_truth_px` (positive, negative) relabels its
-    homography pairs at those radii, `ties_by_descriptor` pairs co-located keypoints by descriptor), or with `recombine` (the training set when
-    cfg["data"]["recombine"]["enabled"]) sam.data.views.ViewPairDataset: every two views of a photo.
+    homography pairs at those radii, `ties_by_descriptor` pairs co-located keypoints by descriptor), or with
+    `recombine` (the training set when cfg["data"]["recombine"]["enabled"]) sam.data.views.ViewPairDataset: every two
+    views of a photo.
     megadepth: sam.data.megadepth.MegaDepthDataset over an index, with the options of cfg["data"]["megadepth"] (root, long_side, num_keypoints, features, cache,
     superpoint_weights). Both expose `.attrs` with "features" and "descriptor_dim" and return items that
     `sam.data.pairs.collate` stacks.
