@@ -14,7 +14,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from sam.geometry import symmetric_reprojection_distance
+from sam.eval.metrics import homography_match_correctness
 
 
 def counts(pairs, predictions) -> dict:
@@ -26,7 +26,7 @@ def counts(pairs, predictions) -> dict:
         twin = (np.linalg.norm(k0[:, None] - k0[None], axis=-1) == 0).sum(1) > 1
         predicted = m >= 0
         correct = np.zeros(len(m), bool)
-        correct[predicted] = symmetric_reprojection_distance(k0, k1, g["H_0to1"][()])[predicted.nonzero()[0], m[predicted]] < 3
+        correct[predicted] = homography_match_correctness(k0, k1, m, g["H_0to1"][()])
         for name, sel in (("twin", twin), ("single", ~twin)):
             out[name] += [((gt >= 0) & sel).sum(), ((gt >= 0) & sel & correct).sum(),
                           (predicted & ~correct & (gt != -2) & sel).sum()]
