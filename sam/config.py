@@ -49,6 +49,7 @@ DEFAULT_CONFIG = {
         "batch_size": 8,
         "optimizer": "adamw",    # adamw | adam (sam.train.loop.OPTIMIZERS); weight decay on matrices only
         "lr": 1.0e-4,
+        "lr_scaling": [],        # [[factor, [name parts]], ...]: parameters named so train at factor x lr (glue-factory's)
         "weight_decay": 0.01,
         "warmup_epochs": 1.0,
         "warmup_steps": None,    # overrides warmup_epochs

@@ -52,7 +52,8 @@ class MatchPairsReport:
 # ---------------------------------------------------------------- batched model calls
 def pad_batch(feats: list[Features], device="cpu") -> dict:
     """Stack features of B images, zero-padded to the largest count M, for the model:
-    keypoints [B, M, 2], descriptors [B, M, D], scores [B, M], image_size [B, 2] (W, H), mask [B, M] (True = real)."""
+    keypoints [B, M, 2], descriptors [B, M, D], scores [B, M], image_size [B, 2] (W, H), mask [B, M] (True = real),
+    and scales / oris [B, M] when every image has them (padding: scale 1, orientation 0)."""
     B = len(feats)
     M = max(len(f) for f in feats)
     D = feats[0].descriptors.shape[1]
@@ -64,8 +65,12 @@ def pad_batch(feats: list[Features], device="cpu") -> dict:
         n = len(f)
         kpts[b, :n], desc[b, :n], scores[b, :n], mask[b, :n] = f.keypoints, f.descriptors, f.scores, True
     size = np.array([f.image_size for f in feats], np.float32)
-    return {k: torch.from_numpy(v).to(device) for k, v in
-            {"keypoints": kpts, "descriptors": desc, "scores": scores, "image_size": size, "mask": mask}.items()}
+    arrays = {"keypoints": kpts, "descriptors": desc, "scores": scores, "image_size": size, "mask": mask}
+    if all(f.has_scale_ori for f in feats):
+        arrays["scales"], arrays["oris"] = np.ones((B, M), np.float32), np.zeros((B, M), np.float32)
+        for b, f in enumerate(feats):
+            arrays["scales"][b, :len(f)], arrays["oris"][b, :len(f)] = f.scales, f.oris
+    return {k: torch.from_numpy(v).to(device) for k, v in arrays.items()}
 
 
 @torch.inference_mode()

@@ -8,6 +8,7 @@
 #   twins tight's labels with co-located keypoints (SIFT's orientation twins, 40 % of them) paired by descriptor
 #         instead of by index (data.ground_truth_ties=descriptor): 7 % of tight's positives join a keypoint to the
 #         twin whose descriptor is not the look-alike, and 6 % of the keypoints (twins not paired) are ignored
+#   twins_lr twins at lr 1e-4 (60 warm-up steps) instead of 3e-5: in-loop F1 stayed flat for r6's 500 steps at 3e-5
 # They start from INIT (default r3, weights/previous/sam_sift_r3.safetensors, for r4); in-loop validation on the split's 150 held-out pairs.
 #   bash tools/arms_sift_hard.sh                      # both arms (r4: both stopped at step 350, 75 min)
 #   ARMS=hard THREADS=2 bash tools/arms_sift_hard.sh --resume   # one arm on both cores, from its last checkpoint
@@ -17,6 +18,8 @@
 #   INIT=weights/sam_sift.safetensors R=runs/sift_r5_on ARMS="tight twins" STEPS=600 bash tools/arms_sift_hard.sh
 #                                                     # r5 trained on, twins paired by index or by descriptor
 #                                                     # (r6: both stopped at step 500, 92 min; twins released)
+#   INIT=weights/sam_sift.safetensors R=runs/sift_r6_on ARMS="twins twins_lr" STEPS=500 bash tools/arms_sift_hard.sh
+#                                                     # r6 trained on at two step sizes
 # Data of the hard arm (6 min on both cores) and the hard validation pairs used to choose between the arms (the
 # held-out photos, seed 2; the hard pairs of Results are seed 1):
 #   samcli prepare homography --images data/train_photos --features rootsift --preset hard \
@@ -41,7 +44,9 @@ run_arm() {
     hard) extra="--data data/rootsift_hard/train.h5" ;;
     tight) extra="--set data.ground_truth_px=[3,3]" ;;
     twins) extra="--set data.ground_truth_px=[3,3] --set data.ground_truth_ties=descriptor" ;;
-    *) echo "unknown arm $1 (base, hard, tight, twins)" >&2; exit 2 ;;
+    twins_lr) extra="--set data.ground_truth_px=[3,3] --set data.ground_truth_ties=descriptor --set train.lr=1e-4 \
+      --set train.warmup_steps=60" ;;
+    *) echo "unknown arm $1 (base, hard, tight, twins, twins_lr)" >&2; exit 2 ;;
   esac
   # shellcheck disable=SC2086
   OMP_NUM_THREADS=$THREADS samcli train $COMMON $DATA $extra --out $R/$1 "${@:2}" > $R/$1.log 2>&1

@@ -20,6 +20,7 @@ holds for the whole batch; the trainer seeds the generator from (seed, step, ran
 """
 from __future__ import annotations
 
+import math
 import shutil
 from pathlib import Path
 
@@ -39,7 +40,8 @@ default_conf = {
     "descriptor_noise": 0.0,     # largest relative norm |noise| / |descriptor| (drawn uniformly per pair); 0: off
 }
 
-_SIDE_KEYS = ("keypoints", "scores", "descriptors", "gt_matches", "teacher_idx", "teacher_logp", "K", "image_size")
+_SIDE_KEYS = ("keypoints", "scores", "descriptors", "gt_matches", "teacher_idx", "teacher_logp", "K", "image_size",
+              "scales", "oris")
 
 
 def _side_name(name: str) -> str | None:
@@ -79,7 +81,7 @@ def swap_images(item: dict) -> dict:
 
 
 def flip_images(item: dict) -> dict:
-    """Both images mirrored left-right: x -> W - x. The ground truth is by index, so it stays exact; H_0to1 and
+    """Both images mirrored left-right: x -> W - x (orientations pi - a). The ground truth is by index, so it stays exact; H_0to1 and
     K0 / K1 take the same mirror, so the stored geometry stays that of the mirrored keypoints."""
     out = dict(item)
     A = []
@@ -88,6 +90,8 @@ def flip_images(item: dict) -> dict:
         kp = item[f"keypoints{i}"].clone()
         kp[:, 0] = W - kp[:, 0]
         out[f"keypoints{i}"] = kp
+        if f"oris{i}" in item:  # a direction (cos a, sin a) mirrored in x is (-cos a, sin a): angle pi - a
+            out[f"oris{i}"] = torch.remainder(math.pi - item[f"oris{i}"], 2 * math.pi)
         A.append(torch.tensor([[-1.0, 0.0, W], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64))
         if f"K{i}" in item:  # x' = A K X: the mirrored camera
             out[f"K{i}"] = (A[i].to(item[f"K{i}"].dtype) @ item[f"K{i}"])
@@ -132,7 +136,7 @@ def subset_keypoints(item: dict, keep0: torch.Tensor, keep1: torch.Tensor) -> di
         new_index.append(idx)
     for i in (0, 1):
         other = new_index[1 - i]
-        for base in ("keypoints", "scores", "descriptors", "teacher_logp"):
+        for base in ("keypoints", "scores", "descriptors", "teacher_logp", "scales", "oris"):
             if f"{base}{i}" in item:
                 out[f"{base}{i}"] = item[f"{base}{i}"][keeps[i]]
         gt = item[f"gt_matches{i}"][keeps[i]]

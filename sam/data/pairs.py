@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from ..geometry import homography_ground_truth
-from .prepare import SCHEMA_VERSION
+from .prepare import SCHEMA_VERSION, SHAPE_KEYS
 
 # written by sam.data.teacher (kept here so that reading a pair file needs no teacher code)
 TEACHER_KEYS = ("teacher_idx0", "teacher_logp0", "teacher_idx1", "teacher_logp1")
@@ -81,14 +81,15 @@ class PairDataset(torch.utils.data.Dataset):
             self._file = h5py.File(self.path, "r")
         g = self._file["pairs"][self.keys[i]]
         item = {k: torch.from_numpy(np.asarray(g[k])) for k in KEYS}
-        for k in GEOMETRY_KEYS:
+        for k in (*GEOMETRY_KEYS, *SHAPE_KEYS):
             if k in g:
                 item[k] = torch.from_numpy(np.asarray(g[k]))
         for k in TEACHER_KEYS:  # sam.data.teacher labels, where the file has them
             if k in g:
                 item[k] = torch.from_numpy(np.asarray(g[k])).long() if "idx" in k else torch.from_numpy(np.asarray(g[k])).float()
-        for k in ("descriptors0", "descriptors1", "keypoints0", "keypoints1", "scores0", "scores1"):
-            item[k] = item[k].float()
+        for k in ("descriptors0", "descriptors1", "keypoints0", "keypoints1", "scores0", "scores1", *SHAPE_KEYS):
+            if k in item:
+                item[k] = item[k].float()
         if self.ground_truth_px is not None and "H_0to1" in item:
             descriptors = ((item["descriptors0"].numpy(), item["descriptors1"].numpy()) if self.ties_by_descriptor
                            else (None, None))
@@ -107,10 +108,12 @@ def collate(items: list[dict]) -> dict:
 
 
 def to_model_input(batch: dict, mask_padding: bool = False) -> dict:
-    """A collated batch -> the model's {"image0": {...}, "image1": {...}} input. With `mask_padding`, the
-    random keypoints that fill each image up to K (score 0) are masked out, as if they were not there."""
+    """A collated batch -> the model's {"image0": {...}, "image1": {...}} input, with scales / oris where the batch
+    has them (SIFT). With `mask_padding`, the random keypoints that fill each image up to K (score 0) are masked out,
+    as if they were not there."""
     out = {f"image{i}": {"keypoints": batch[f"keypoints{i}"], "descriptors": batch[f"descriptors{i}"],
-                         "scores": batch[f"scores{i}"], "image_size": batch.get(f"image_size{i}", batch["image_size"])}
+                         "scores": batch[f"scores{i}"], "image_size": batch.get(f"image_size{i}", batch["image_size"]),
+                         **{k: batch[f"{k}{i}"] for k in ("scales", "oris") if f"{k}{i}" in batch}}
            for i in (0, 1)}
     if mask_padding:
         for i in (0, 1):

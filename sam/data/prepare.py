@@ -4,7 +4,9 @@ h5 schema (version 1): root attrs `schema_version`, `features`, `num_keypoints`,
 `sampler` (JSON), `seed`, `split`; one group `/pairs/<id>` per pair with datasets `H_0to1` (3,3),
 `H_src0/1` (3,3: source photo at SOURCE_LONG_SIDE -> view; older files lack them, sam.data.views redraws them),
 `keypoints0/1` (K,2), `scores0/1` (K,), `descriptors0/1` (K,D) float16, `gt_matches0/1` (K,) int
-(-1 unmatched, -2 ignored), optional `image0/1` (H,W) uint8, and attr `source` (the photo's path).
+(-1 unmatched, -2 ignored), for features that have them (SIFT) `scales0/1` (K,) keypoint size in pixels and
+`oris0/1` (K,) orientation in radians (files written before 2026-12-20 lack them), optional `image0/1` (H,W) uint8,
+and attr `source` (the photo's path).
 """
 from __future__ import annotations
 
@@ -28,6 +30,7 @@ from ..io.images import ImageError, list_images, read_image
 from .homography import HomographyConfig, make_pair
 
 SCHEMA_VERSION = 1
+SHAPE_KEYS = ("scales0", "scales1", "oris0", "oris1")  # optional: SIFT's keypoint size, orientation
 SOURCE_LONG_SIDE = 1600  # photos are decoded once per worker and kept at this size
 
 
@@ -140,7 +143,8 @@ def _make_one(task):
 
 
 def _write_pair(group: h5py.Group, pair: dict, source: str, store_images: bool):
-    for key in ("H_0to1", "H_src0", "H_src1", "keypoints0", "keypoints1", "scores0", "scores1", "gt_matches0", "gt_matches1"):
+    for key in ("H_0to1", "H_src0", "H_src1", "keypoints0", "keypoints1", "scores0", "scores1", "gt_matches0", "gt_matches1",
+                *(k for k in SHAPE_KEYS if k in pair)):
         group.create_dataset(key, data=pair[key])
     for key in ("descriptors0", "descriptors1"):
         group.create_dataset(key, data=pair[key].astype(np.float16))

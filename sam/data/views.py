@@ -132,7 +132,7 @@ class ViewPairDataset(torch.utils.data.Dataset):
         g = self._file["pairs"][view[0]]
         i = view[1]
         return {name: torch.from_numpy(np.asarray(g[f"{name}{i}"])).float()
-                for name in ("keypoints", "scores", "descriptors")}
+                for name in ("keypoints", "scores", "descriptors", "scales", "oris") if f"{name}{i}" in g}
 
     def __getitem__(self, i: int) -> dict:
         if self._file is None:  # opened lazily: one handle per process
@@ -141,7 +141,7 @@ class ViewPairDataset(torch.utils.data.Dataset):
         a, b = self._view(va), self._view(vb)
         gt0, gt1 = homography_ground_truth(a["keypoints"].numpy(), b["keypoints"].numpy(), H,
                                            self.cfg.positive_px, self.cfg.negative_px)
-        item = {f"{name}{j}": v[name] for j, v in ((0, a), (1, b)) for name in ("keypoints", "scores", "descriptors")}
+        item = {f"{name}{j}": v[name] for j, v in ((0, a), (1, b)) for name in a if name in b}
         item.update(gt_matches0=torch.from_numpy(gt0), gt_matches1=torch.from_numpy(gt1),
                     H_0to1=torch.from_numpy(H.astype(np.float64)),
                     image_size=torch.tensor([float(self.cfg.size[0]), float(self.cfg.size[1])]))

@@ -13,18 +13,28 @@ def require_descriptor_dim(dim, expected, source: str, consumer: str, hint: str 
         raise ValueError(f"{source} gives {int(dim)}-d descriptors but {consumer} takes {int(expected)}-d{hint}")
 
 
+PAD_SCALE = 6.0  # px: the size at which `describe` computes descriptors of points it was given (SIFT)
+
+
 @dataclass
 class Features:
     """Local features of one image, in pixels of the image they were extracted from.
 
     keypoints [K, 2] float32 (x, y) · scores [K] float32 in [0, 1] · descriptors [K, D] float32
-    image_size (W, H).
+    image_size (W, H) · scales [K] float32, the keypoint's size in pixels (OpenCV's `KeyPoint.size`), and
+    oris [K] float32, its orientation in radians in [0, 2 pi): both only for detectors that have them (SIFT), else None.
     """
 
     keypoints: np.ndarray
     scores: np.ndarray
     descriptors: np.ndarray
     image_size: tuple[int, int]
+    scales: np.ndarray | None = None
+    oris: np.ndarray | None = None
+
+    @property
+    def has_scale_ori(self) -> bool:
+        return self.scales is not None and self.oris is not None
 
     def __len__(self) -> int:
         return len(self.keypoints)
@@ -40,11 +50,18 @@ class Features:
         as_np = lambda t: t.detach().float().cpu().numpy().astype(np.float32)  # noqa: E731
         return Features(as_np(keypoints), as_np(scores), as_np(descriptors), image_size)
 
+    def select(self, index: np.ndarray) -> "Features":
+        """The features of the keypoints `index` (indices or a boolean mask), in that order."""
+        pick = lambda a: None if a is None else a[index]  # noqa: E731
+        return Features(self.keypoints[index], self.scores[index], self.descriptors[index], self.image_size,
+                        pick(self.scales), pick(self.oris))
+
     def scaled(self, sx: float, sy: float, image_size: tuple[int, int]) -> "Features":
         """The same features with keypoints mapped to another resolution (e.g. back to the original image).
         Pixel centres sit at integer coordinates (OpenCV, hloc), hence the half-pixel shift."""
         kpts = (self.keypoints + 0.5) * np.array([sx, sy], dtype=np.float32) - 0.5
-        return Features(kpts.astype(np.float32), self.scores, self.descriptors, image_size)
+        scales = None if self.scales is None else (self.scales * np.float32(np.sqrt(sx * sy))).astype(np.float32)
+        return Features(kpts.astype(np.float32), self.scores, self.descriptors, image_size, scales, self.oris)
 
 
 class Extractor:
@@ -77,11 +94,15 @@ class Extractor:
         rand = rng.uniform([margin, margin], [max(w - margin, margin + 1e-3), max(h - margin, margin + 1e-3)],
                            size=(missing, 2)).astype(np.float32)
         desc = self.describe(image, rand)
+        shape = {}
+        if feats.has_scale_ori:  # what `describe` gives the random points: SIFT's size 6 px, angle 0
+            shape = {"scales": np.concatenate([feats.scales, np.full(missing, PAD_SCALE, np.float32)]),
+                     "oris": np.concatenate([feats.oris, np.zeros(missing, np.float32)])}
         return Features(
             np.concatenate([feats.keypoints, rand]).astype(np.float32),
             np.concatenate([feats.scores, np.zeros(missing, np.float32)]),
             np.concatenate([feats.descriptors, desc]).astype(np.float32),
-            feats.image_size,
+            feats.image_size, **shape,
         )
 
 
@@ -150,12 +171,16 @@ def image_key(gray: np.ndarray) -> tuple:
 
 def pair_input(f0: Features, f1: Features, device="cpu") -> dict:
     """The matcher input {"image0", "image1"} of one pair: keypoints [1, M, 2], descriptors [1, M, D],
-    scores [1, M], image_size [1, 2] (W, H), float32 tensors on `device`."""
+    scores [1, M], image_size [1, 2] (W, H), and scales / oris [1, M] where the features have them, float32
+    tensors on `device`."""
     import torch
 
     def image(f: Features) -> dict:
         as_t = lambda a: torch.from_numpy(np.asarray(a, np.float32))[None].to(device)  # noqa: E731
-        return {"keypoints": as_t(f.keypoints), "descriptors": as_t(f.descriptors), "scores": as_t(f.scores),
-                "image_size": torch.tensor([f.image_size], dtype=torch.float32, device=device)}
+        out = {"keypoints": as_t(f.keypoints), "descriptors": as_t(f.descriptors), "scores": as_t(f.scores),
+               "image_size": torch.tensor([f.image_size], dtype=torch.float32, device=device)}
+        if f.has_scale_ori:
+            out["scales"], out["oris"] = as_t(f.scales), as_t(f.oris)
+        return out
 
     return {"image0": image(f0), "image1": image(f1)}

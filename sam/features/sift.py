@@ -4,7 +4,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .base import Extractor, Features, to_gray
+from .base import PAD_SCALE, Extractor, Features, to_gray
 
 
 def _fill_empty(desc: np.ndarray) -> np.ndarray:
@@ -52,12 +52,15 @@ class SIFT(Extractor):
             kps, desc = self._sift.compute(gray, kps)
         if not kps or desc is None:
             feats = Features(np.zeros((0, 2), np.float32), np.zeros(0, np.float32),
-                             np.zeros((0, self.descriptor_dim), np.float32), (w, h))
+                             np.zeros((0, self.descriptor_dim), np.float32), (w, h),
+                             np.zeros(0, np.float32), np.zeros(0, np.float32))
         else:
             kpts = np.array([k.pt for k in kps], dtype=np.float32)
             resp = np.array([k.response for k in kps], dtype=np.float32)
             scores = resp / max(float(resp.max()), 1e-8)
-            feats = Features(kpts, scores, self._normalise(desc.astype(np.float32)), (w, h))
+            scales = np.array([k.size for k in kps], dtype=np.float32)
+            oris = np.deg2rad(np.array([k.angle for k in kps], dtype=np.float64) % 360.0).astype(np.float32)
+            feats = Features(kpts, scores, self._normalise(desc.astype(np.float32)), (w, h), scales, oris)
         if pad_to:
             feats = self.pad(gray, feats, pad_to, rng or np.random.default_rng(0))
         return feats
@@ -66,7 +69,7 @@ class SIFT(Extractor):
         gray = to_gray(image)
         if len(keypoints) == 0:
             return np.zeros((0, self.descriptor_dim), np.float32)
-        kps = [cv2.KeyPoint(float(x), float(y), 6.0) for x, y in keypoints]
+        kps = [cv2.KeyPoint(float(x), float(y), PAD_SCALE) for x, y in keypoints]
         kps_out, desc = self._sift.compute(gray, kps)
         if desc is None or len(kps_out) != len(kps):
             # OpenCV drops points too close to the border: describe those as zeros (normalised to uniform).

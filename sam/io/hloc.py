@@ -2,7 +2,8 @@
 
 features.h5: one group per image name (names may contain '/': nested groups, as h5py paths) with
     keypoints (N, 2) float32, original-image pixels · descriptors (D, N) float32 · scores (N,) float32 ·
-    image_size (2,) int (W, H).
+    image_size (2,) int (W, H); for SIFT also scales (N,) float32, the keypoint size in pixels, and oris (N,) float32,
+    the orientation in radians (the names of hloc's DoG features).
 matches.h5: one group per pair, `pair_name(name0, name1)` = name0 with '/' -> '-', '/', name1 with '/' -> '-',
     with matches0 (N0,) int32 (index into image 1's keypoints, -1 unmatched) · matching_scores0 (N0,) float32.
 
@@ -23,6 +24,7 @@ import numpy as np
 from .atomic import atomic_output
 
 REQUIRED_FEATURES = ("keypoints", "descriptors", "scores", "image_size")
+SHAPE_FEATURES = ("scales", "oris")  # optional: SIFT's keypoint size and orientation
 REQUIRED_MATCHES = ("matches0", "matching_scores0")
 
 
@@ -132,10 +134,14 @@ def check_predictions(path, wanted: dict) -> None:
 # ---------------------------------------------------------------- features.h5
 def features_to_datasets(feats) -> dict:
     """hloc datasets of one image (sam.features.Features or anything with its fields): descriptors stored (D, N)."""
-    return {"keypoints": np.ascontiguousarray(feats.keypoints, np.float32).reshape(-1, 2),
-            "descriptors": np.ascontiguousarray(np.asarray(feats.descriptors, np.float32).T),
-            "scores": np.asarray(feats.scores, np.float32).reshape(-1),
-            "image_size": np.asarray(feats.image_size, np.int64).reshape(2)}
+    out = {"keypoints": np.ascontiguousarray(feats.keypoints, np.float32).reshape(-1, 2),
+           "descriptors": np.ascontiguousarray(np.asarray(feats.descriptors, np.float32).T),
+           "scores": np.asarray(feats.scores, np.float32).reshape(-1),
+           "image_size": np.asarray(feats.image_size, np.int64).reshape(2)}
+    for key in SHAPE_FEATURES:
+        if getattr(feats, key, None) is not None:
+            out[key] = np.asarray(getattr(feats, key), np.float32).reshape(-1)
+    return out
 
 
 def feature_group_status(f, name: str) -> tuple[bool, int | None, int | None]:
@@ -161,9 +167,15 @@ def read_feature_arrays(f, name: str) -> dict:
         raise H5FormatError(f"features of '{name}' in {f.filename} are missing or incomplete")
     g = f[name]
     size = np.asarray(g["image_size"][()]).reshape(2)
-    return {"keypoints": np.asarray(g["keypoints"][()], np.float32), "scores": np.asarray(g["scores"][()], np.float32),
-            "descriptors": np.ascontiguousarray(np.asarray(g["descriptors"][()], np.float32).T),
-            "image_size": (int(size[0]), int(size[1]))}
+    out = {"keypoints": np.asarray(g["keypoints"][()], np.float32), "scores": np.asarray(g["scores"][()], np.float32),
+           "descriptors": np.ascontiguousarray(np.asarray(g["descriptors"][()], np.float32).T),
+           "image_size": (int(size[0]), int(size[1]))}
+    if all(k in g for k in SHAPE_FEATURES):
+        shape = {k: np.asarray(g[k][()], np.float32).reshape(-1) for k in SHAPE_FEATURES}
+        if any(len(v) != len(out["keypoints"]) for v in shape.values()):
+            raise H5FormatError(f"scales / oris of '{name}' in {f.filename} do not have one value per keypoint")
+        out.update(shape)
+    return out
 
 
 # ---------------------------------------------------------------- matches.h5

@@ -14,7 +14,7 @@ from torch import nn
 from ..precision import DTYPES, autocast_dtype
 from .adaptive import ActiveTokens, AdaptiveHeads, confidence_threshold, points_to_keep, should_stop
 from .attention import MultiLevelAttentionLayer, SequentialAttentionLayer
-from .encoding import RotaryPositions, WavePositionEncoder, normalize_keypoints
+from .encoding import SHAPE_DIM, RotaryPositions, WavePositionEncoder, keypoint_shape, normalize_keypoints
 from .grouping import GroupTokenSelection, TokenGrouping
 from .losses import group_loss, match_loss, matchability_loss, token_confidence_loss
 from .score import multi_level_scores
@@ -39,6 +39,9 @@ default_conf = {
     "train_sinkhorn_mode": "exp",  # training: exp (exp-domain iterations, the reference's gradients) | log (reference)
     "train_cross_attention": "flash",  # training: flash (two fused calls, the reference's gradients) | shared (reference)
     "keypoint_norm": 0.7,
+    "scale_ori": False,          # + SIFT's keypoint size and orientation (inputs scales, oris) in the wave encoder's
+                                 # phase and the rotary angles, their weights zero at the start (LightGlue's
+                                 # add_scale_ori; not in the paper)
     "rotary": False,             # + LightGlue's rotary encoding of relative positions in self-attention (not in
                                  # the paper; README "Attention that attends")
     "rotary_init_std": 1.4,      # W_r ~ N(0, std): LightGlue's N(0, 1) on its [-1, 1] coordinates, 1 / (2 * 0.7) larger here
@@ -136,7 +139,8 @@ class SAM(nn.Module):
         if C % H:
             raise ValueError(f"descriptor_dim {C} must be divisible by num_heads {H}")
         self.input_proj = nn.Linear(conf["input_dim"], C) if conf["input_dim"] != C else nn.Identity()
-        self.posenc = WavePositionEncoder(C)
+        shape_dim = SHAPE_DIM if conf["scale_ori"] else 0
+        self.posenc = WavePositionEncoder(C, shape_dim)
         self.group_selection = GroupTokenSelection(C, k, conf["group_token"])
         layer = LAYER_TYPES[conf["layer_type"]]
         self.layers = nn.ModuleList([layer(C, H, conf["separate_mlps"]) for _ in range(conf["n_layers"])])
@@ -152,7 +156,7 @@ class SAM(nn.Module):
         if conf["qk_init_gain"]:
             self._init_attention_as_retrieval(conf["qk_init_gain"])
         # drawn last, so that every other tensor is what the same seed gives without it (a clean comparison)
-        self.rotary = RotaryPositions(C // H, conf["rotary_init_std"]) if conf["rotary"] else None
+        self.rotary = RotaryPositions(C // H, conf["rotary_init_std"], shape_dim) if conf["rotary"] else None
         self.adaptive = AdaptiveHeads(C, conf["n_layers"]) if conf["adaptive_heads"] else None
 
     def _init_as_nearest_neighbour(self):
@@ -188,12 +192,18 @@ class SAM(nn.Module):
             size = (kpts.amax(1) + 1).clamp(min=1) if M > 0 else kpts.new_ones(B, 2)
         mask = image.get("mask")
         kn = normalize_keypoints(kpts, size, self.conf["keypoint_norm"])
+        shape = None
+        if self.conf["scale_ori"]:
+            if image.get("scales") is None or image.get("oris") is None:
+                raise ValueError("these weights take keypoint scales and orientations (model.scale_ori: SIFT's), "
+                                 "and the features have none")
+            shape = keypoint_shape(image["scales"].float(), image["oris"].float(), size.float(), self.conf["keypoint_norm"])
         # fp32, not bf16: descriptors differ in their low bits, and the wave encoder's phases and the rotary angles are
         # several radians; with the encoder in bf16 SAM-RootSIFT r4 kept 98.6 % of its fp32 graf matches, 99.3 % without
         with torch.autocast(kpts.device.type, enabled=False):
             x = self.input_proj(desc.to(kpts).float())
-            f = self.posenc(x, kn.float(), scores.float(), mask)
-            rope = None if self.rotary is None else self.rotary(kn.float(), self.conf["num_groups"])
+            f = self.posenc(x, kn.float(), scores.float(), mask, shape)
+            rope = None if self.rotary is None else self.rotary(kn.float(), self.conf["num_groups"], shape)
         return f, mask, rope
 
     @staticmethod
@@ -206,7 +216,8 @@ class SAM(nn.Module):
     def forward(self, data: dict) -> dict:
         """data: {"image0": {...}, "image1": {...}}, each with
             keypoints [B, M, 2] pixels · descriptors [B, M, input_dim] · scores [B, M] (optional)
-            image_size [B, 2] (W, H) (optional) · mask [B, M] bool, True = real keypoint (optional).
+            image_size [B, 2] (W, H) (optional) · mask [B, M] bool, True = real keypoint (optional)
+            scales [B, M] pixels, oris [B, M] radians (SIFT's; needed with scale_ori, ignored otherwise).
         Returns matches0 [B, M] / matches1 [B, N] (-1 unmatched), matching_scores0/1,
             log_assignment [B, M+1, N+1], group_probs0 [B, M, k] / group_probs1, groups0 [B, M] / groups1,
             log_group_probs0/1 (for the loss), group_tokens0/1 [B, k, C], stop (layers run: fewer with

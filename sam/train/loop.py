@@ -178,10 +178,45 @@ def initial_weights(path, model) -> dict:
         state = load_checkpoint(path)["model"]
     else:
         state = read_weights(path)[0]
+    # weights trained without model.scale_ori: its input weights keep their initial zeros, so the model starts as
+    # the one saved (sam.model.encoding)
+    own = model.state_dict()
+    state = {**state, **{k: own[k] for k in own if k not in state and ".scale_ori." in k}}
     mismatch = state_mismatch(state, model)
     if mismatch:
         raise ValueError(f"train.init_weights {path} does not fit the model (check model.*): {mismatch}")
     return state
+
+
+def parameter_groups(named: list[tuple[str, torch.nn.Parameter]], lr: float, weight_decay: float,
+                     lr_scaling: list) -> list[dict]:
+    """Optimizer groups: weight decay on matrices only; `lr_scaling` (train.lr_scaling, glue-factory's) is a list of
+    [factor, [name parts]]: a parameter whose name contains one of the parts trains at factor x lr (the first rule
+    that names it), e.g. [[30, [scale_ori]]] for new input weights that start at zero beside a trained model. A rule
+    that names no parameter is an error (a typo would otherwise change nothing)."""
+    rules = []
+    for rule in lr_scaling:
+        ok = isinstance(rule, (list, tuple)) and len(rule) == 2 and isinstance(rule[0], (int, float)) and rule[0] > 0
+        parts = rule[1] if ok else None
+        if not ok or not isinstance(parts, (list, tuple)) or not parts or not all(isinstance(p, str) for p in parts):
+            raise ValueError(f"train.lr_scaling takes [[factor, [name parts]], ...] with factor > 0, not {lr_scaling}")
+        rules.append((float(rule[0]), list(parts)))
+    groups: dict = {}
+    used = [False] * len(rules)
+    for name, p in named:
+        factor = 1.0
+        for r, (f, parts) in enumerate(rules):
+            if any(part in name for part in parts):
+                factor, used[r] = f, True
+                break
+        decay = weight_decay if p.ndim >= 2 else 0.0
+        groups.setdefault((factor, decay), []).append(p)
+    unused = [rules[r][1] for r in range(len(rules)) if not used[r]]
+    if unused:
+        raise ValueError(f"train.lr_scaling: no trainable parameter's name contains any of {unused[0]}")
+    # the unscaled groups first: group 0's lr is the one logged
+    ordered = sorted(groups.items(), key=lambda kv: (kv[0][0] != 1.0, kv[0][1] == 0.0))
+    return [{"params": ps, "lr": lr * f, "weight_decay": d} for (f, d), ps in ordered]
 
 
 def freeze_parameters(model, prefixes: list[str]) -> list[tuple[str, torch.nn.Parameter]]:
@@ -257,12 +292,10 @@ class Trainer:
 
         self.model = SAM(cfg["model"]).to(self.device)
         trainable = freeze_parameters(self.model, tc.get("freeze") or [])
-        params_decay = [p for n, p in trainable if p.ndim >= 2]
-        params_other = [p for n, p in trainable if p.ndim < 2]
         if tc["optimizer"] not in OPTIMIZERS:
             raise ValueError(f"unknown train.optimizer '{tc['optimizer']}': choose one of {', '.join(OPTIMIZERS)}")
-        self.optimizer = OPTIMIZERS[tc["optimizer"]]([{"params": params_decay, "weight_decay": tc["weight_decay"]},
-                                                     {"params": params_other, "weight_decay": 0.0}], lr=tc["lr"])
+        self.optimizer = OPTIMIZERS[tc["optimizer"]](
+            parameter_groups(trainable, tc["lr"], tc["weight_decay"], tc.get("lr_scaling") or []), lr=tc["lr"])
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer, lambda s: lr_factor(s, warmup, self.total_steps, tc["schedule"], tc["min_lr_ratio"]))
         if ckpt is None and tc.get("init_weights"):

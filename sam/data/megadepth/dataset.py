@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from ..depth import DepthError, depth_ground_truth, pixel_K, read_depth, relative_pose, scale_K
+from ..homography import shape_arrays
 from .index import read_index
 
 
@@ -78,8 +79,7 @@ class MegaDepthDataset:
                 self._cache_file = open_h5(self.cache)
             if feature_group_status(self._cache_file, name)[0]:
                 f = Features(**read_feature_arrays(self._cache_file, name))
-                kpts = (f.keypoints + 0.5) * np.array(scale, np.float32) - 0.5
-                return Features(kpts.astype(np.float32), f.scores, f.descriptors, (image.shape[1], image.shape[0]))
+                return f.scaled(float(scale[0]), float(scale[1]), (image.shape[1], image.shape[0]))
         return self.extractor.extract(image)
 
     def load_pair(self, i: int) -> dict:
@@ -97,7 +97,7 @@ class MegaDepthDataset:
             f = self.extractor.pad(img, f, self.num_keypoints, rng)
             if len(f) > self.num_keypoints:  # a cache written with more keypoints: keep the strongest
                 keep = np.argsort(-f.scores, kind="stable")[: self.num_keypoints]
-                f = type(f)(f.keypoints[keep], f.scores[keep], f.descriptors[keep], f.image_size)
+                f = f.select(keep)
             views.append((img, K, depth, f))
         (img0, K0, depth0, f0), (img1, K1, depth1, f1) = views
         T = relative_pose(d["poses"][a], d["poses"][b])
@@ -109,7 +109,8 @@ class MegaDepthDataset:
                 "scores1": t(f1.scores), "descriptors0": t(f0.descriptors), "descriptors1": t(f1.descriptors),
                 "gt_matches0": t(gt0, torch.long), "gt_matches1": t(gt1, torch.long),
                 "image_size": t(size0), "image_size0": t(size0), "image_size1": t(size1),
-                "K0": t(K0), "K1": t(K1), "T_0to1": t(T), "overlap": t(float(d["overlap"][i]))}
+                "K0": t(K0), "K1": t(K1), "T_0to1": t(T), "overlap": t(float(d["overlap"][i])),
+                **{k: t(v) for k, v in shape_arrays(f0, f1).items()}}
 
     def __getitem__(self, i: int) -> dict:
         import warnings

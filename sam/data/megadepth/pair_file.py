@@ -3,7 +3,7 @@
 The pair file is the training contract shared with homography pairs (sam.data.prepare, schema version 1), so
 that `samcli prepare teacher` labels depth pairs as it labels homography pairs and `samcli train` can mix both.
 Per pair the group holds the keys that both kinds share (keypoints0/1, scores0/1, descriptors0/1 float16,
-gt_matches0/1 from depth: -1 unmatched, -2 ignored) plus the depth ground truth instead of `H_0to1`:
+gt_matches0/1 from depth: -1 unmatched, -2 ignored; scales0/1, oris0/1 for SIFT) plus the depth ground truth instead of `H_0to1`:
 `T_0to1` (4,4), `K0`/`K1` (3,3) pixel intrinsics of the resized views, `image_size0/1` (W, H), and attrs
 `image0` / `image1` (image paths in the index) and `overlap`. Root attrs add `format` = "depth" and `index`.
 """
@@ -18,7 +18,7 @@ import numpy as np
 from ...cancel import check_cancelled
 from ...io.atomic import atomic_output
 from ..pairs import DEPTH_KEYS
-from ..prepare import SCHEMA_VERSION
+from ..prepare import SCHEMA_VERSION, SHAPE_KEYS
 
 
 def write_depth_pairs(dataset, out, overwrite: bool = False, progress=None) -> dict:
@@ -47,7 +47,8 @@ def write_depth_pairs(dataset, out, overwrite: bool = False, progress=None) -> d
                 failed.append((i, str(e)))
                 continue
             g = group.create_group(f"{i:07d}")
-            for k in ("keypoints0", "keypoints1", "scores0", "scores1", "gt_matches0", "gt_matches1", *DEPTH_KEYS):
+            for k in ("keypoints0", "keypoints1", "scores0", "scores1", "gt_matches0", "gt_matches1", *DEPTH_KEYS,
+                      *(k for k in SHAPE_KEYS if k in item)):
                 g.create_dataset(k, data=item[k].numpy())
             for k in ("descriptors0", "descriptors1"):
                 g.create_dataset(k, data=item[k].numpy().astype(np.float16))
