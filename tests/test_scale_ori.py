@@ -155,3 +155,69 @@ def test_lr_scaling_groups():
             parameter_groups(named, 1e-4, 0.01, bad)
     with pytest.raises(ValueError, match="no trainable parameter"):
         parameter_groups(named, 1e-4, 0.01, [[2, ["nothing_like_this"]]])
+
+
+def test_samcli_train_adds_scale_ori_to_plain_weights(tiny_pairs, tmp_path):
+    """`samcli train --set model.scale_ori=true` from weights without it: the run starts at them (lr 0 on the rest
+    keeps them exactly) and trains the new input weights at their lr_scaling rate; a bad rule is one error line."""
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from sam.model import load_sam
+    from samcli.main import app
+
+    tiny = Path(__file__).resolve().parents[1] / "configs" / "tiny.yaml"
+    train, _ = tiny_pairs
+    base = ["train", "--config", str(tiny), "--data", str(train), "--quiet", "--set", "train.num_threads=1",
+            "--set", "model.rotary=true"]
+    assert CliRunner().invoke(app, base + ["--out", str(tmp_path / "plain"), "--max-steps", "2"]).exit_code == 0
+    start = load_sam(tmp_path / "plain" / "model.safetensors")[0].state_dict()
+    shaped = base + ["--set", f"train.init_weights={tmp_path / 'plain' / 'model.safetensors'}",
+                     "--set", "model.scale_ori=true", "--set", "train.lr=0.0"]
+    r = CliRunner().invoke(app, shaped + ["--out", str(tmp_path / "so"), "--max-steps", "2",
+                                          "--set", "train.lr_scaling=[[1.0e+6, [scale_ori]]]"])
+    assert r.exit_code == 0, r.output
+    got = load_sam(tmp_path / "so" / "model.safetensors")[0].state_dict()
+    new = [k for k in got if ".scale_ori." in k]
+    assert sorted(new) == ["posenc.scale_ori.weight", "rotary.scale_ori.weight"]
+    # lr 0 x 1e6 is still 0: nothing moves, and the plain weights are there unchanged
+    assert all(torch.equal(got[k], start[k]) for k in start if "running" not in k and "num_batches" not in k)
+    assert all(not got[k].any() for k in new)
+    r = CliRunner().invoke(app, shaped[:-2] + ["--set", "train.lr=1e-3", "--out", str(tmp_path / "so2"),
+                                                "--max-steps", "2", "--set", "train.lr_scaling=[[10, [scale_ori]]]"])
+    assert r.exit_code == 0, r.output
+    got = load_sam(tmp_path / "so2" / "model.safetensors")[0].state_dict()
+    assert all(got[k].any() for k in new)
+    r = CliRunner().invoke(app, base + ["--out", str(tmp_path / "bad"), "--max-steps", "1",
+                                        "--set", "train.lr_scaling=[[10, [no_such_weights]]]"])
+    assert r.exit_code == 1 and "lr_scaling" in r.output and "Traceback" not in r.output
+
+
+def test_old_pair_files_are_completed_by_drawing_their_pairs_again(photo_dir, tmp_path):
+    """add_scale_ori on a file without scales (as written before): the same scales and orientations that a fresh
+    `prepare` stores; a pair that does not draw again as stored is refused, and nothing is written."""
+    import shutil
+
+    from sam.data.prepare import SHAPE_KEYS, add_scale_ori, prepare_homography
+
+    prepare_homography([photo_dir], tmp_path / "new.h5", 6, num_keypoints=64, seed=3, min_texture=10)
+    shutil.copyfile(tmp_path / "new.h5", tmp_path / "old.h5")
+    with h5py.File(tmp_path / "old.h5", "r+") as f:
+        for g in f["pairs"].values():
+            for k in SHAPE_KEYS:
+                del g[k]
+    assert add_scale_ori(tmp_path / "old.h5", tmp_path / "done.h5", max_pairs=4) == {"pairs": 4}
+    with h5py.File(tmp_path / "new.h5") as new, h5py.File(tmp_path / "done.h5") as done:
+        assert sorted(done["pairs"]) == sorted(new["pairs"])[:4]
+        for key, g in done["pairs"].items():
+            for k in new["pairs"][key]:
+                assert np.array_equal(g[k][()], new["pairs"][key][k][()]), (key, k)
+    with h5py.File(tmp_path / "old.h5", "r+") as f:
+        g = f["pairs"][sorted(f["pairs"])[1]]
+        g["keypoints0"][0] = g["keypoints0"][0] + 1
+    with pytest.raises(ValueError, match="does not draw again as stored"):
+        add_scale_ori(tmp_path / "old.h5", tmp_path / "bad.h5")
+    assert not (tmp_path / "bad.h5").exists() and not list(tmp_path.glob(".bad.h5*"))
+    with pytest.raises(FileExistsError):
+        add_scale_ori(tmp_path / "old.h5", tmp_path / "done.h5")

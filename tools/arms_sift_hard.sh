@@ -9,6 +9,8 @@
 #         instead of by index (data.ground_truth_ties=descriptor): 7 % of tight's positives join a keypoint to the
 #         twin whose descriptor is not the look-alike, and 6 % of the keypoints (twins not paired) are ignored
 #   twins_lr twins at lr 1e-4 (60 warm-up steps) instead of 3e-5: in-loop F1 stayed flat for r6's 500 steps at 3e-5
+#   twins_so twins with SIFT's keypoint sizes and orientations as inputs (model.scale_ori), their new weights at
+#         30 x lr (train.lr_scaling); needs the data of tools/make_sift_scale_ori_data.sh (SO=1 reads it)
 # They start from INIT (default r3, weights/previous/sam_sift_r3.safetensors, for r4); in-loop validation on the split's 150 held-out pairs.
 #   bash tools/arms_sift_hard.sh                      # both arms (r4: both stopped at step 350, 75 min)
 #   ARMS=hard THREADS=2 bash tools/arms_sift_hard.sh --resume   # one arm on both cores, from its last checkpoint
@@ -19,7 +21,10 @@
 #                                                     # r5 trained on, twins paired by index or by descriptor
 #                                                     # (r6: both stopped at step 500, 92 min; twins released)
 #   INIT=weights/sam_sift.safetensors R=runs/sift_r6_on ARMS="twins twins_lr" STEPS=500 bash tools/arms_sift_hard.sh
-#                                                     # r6 trained on at two step sizes
+#                                                     # r6 trained on at two step sizes (stopped at step 50
+#                                                     # for the next one: not measured)
+#   SO=1 INIT=weights/sam_sift.safetensors R=runs/sift_r6_so ARMS="twins twins_so" STEPS=400 bash tools/arms_sift_hard.sh
+#                                                     # r6 trained on with and without sizes and orientations
 # Data of the hard arm (6 min on both cores) and the hard validation pairs used to choose between the arms (the
 # held-out photos, seed 2; the hard pairs of Results are seed 1):
 #   samcli prepare homography --images data/train_photos --features rootsift --preset hard \
@@ -34,7 +39,12 @@ ARMS=${ARMS:-"base hard"}
 THREADS=${THREADS:-1}
 STEPS=${STEPS:-600}
 DATA="--data data/split/train_rootsift.h5 --data data/rootsift/train.h5 --data data/parallax/train_rootsift.h5"
-COMMON="--config configs/lightglue_start.yaml --val data/split/val_rootsift.h5 --quiet --set train.num_threads=$THREADS \
+VAL=data/split/val_rootsift.h5
+if [ -n "${SO:-}" ]; then  # the same pairs with sizes and orientations (tools/make_sift_scale_ori_data.sh)
+  DATA="--data data/so/split_train.h5 --data data/so/train.h5 --data data/so/parallax_train.h5"
+  VAL=data/so/split_val.h5
+fi
+COMMON="--config configs/lightglue_start.yaml --val $VAL --quiet --set train.num_threads=$THREADS \
   --set data.val_pairs=150 --set train.teacher_weight=0 --set train.val_every=50 --set train.keep_every=50 \
   --set train.checkpoint_every=25 --set train.init_weights=$INIT --set train.lr=3e-5 \
   --set train.warmup_steps=30 --set train.schedule_steps=$STEPS --set train.max_steps=$STEPS"
@@ -46,7 +56,9 @@ run_arm() {
     twins) extra="--set data.ground_truth_px=[3,3] --set data.ground_truth_ties=descriptor" ;;
     twins_lr) extra="--set data.ground_truth_px=[3,3] --set data.ground_truth_ties=descriptor --set train.lr=1e-4 \
       --set train.warmup_steps=60" ;;
-    *) echo "unknown arm $1 (base, hard, tight, twins, twins_lr)" >&2; exit 2 ;;
+    twins_so) extra="--set data.ground_truth_px=[3,3] --set data.ground_truth_ties=descriptor --set model.scale_ori=true \
+      --set train.lr_scaling=[[30,[scale_ori]]]" ;;
+    *) echo "unknown arm $1 (base, hard, tight, twins, twins_lr, twins_so)" >&2; exit 2 ;;
   esac
   # shellcheck disable=SC2086
   OMP_NUM_THREADS=$THREADS samcli train $COMMON $DATA $extra --out $R/$1 "${@:2}" > $R/$1.log 2>&1

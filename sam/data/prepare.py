@@ -142,6 +142,55 @@ def _make_one(task):
     return index, path, make_pair(photo, _WORKER["cfg"], _WORKER["extractor"], _WORKER["num_keypoints"], rng)
 
 
+def _replay_one(task):
+    index, path, seed, key = task
+    photo = _load_photo(path)
+    if photo is None:
+        return key, None
+    return key, make_pair(photo, _WORKER["cfg"], _WORKER["extractor"], _WORKER["num_keypoints"],
+                          np.random.default_rng([seed, index]))
+
+
+def add_scale_ori(src, dst, workers: int = 1, max_pairs: int | None = None, progress=None) -> dict:
+    """A copy of the SIFT homography pair file `src`, written before pair files stored keypoint sizes and
+    orientations, with scales0/1 and oris0/1 added (only its first `max_pairs` pairs, when given). Each pair is drawn
+    again from its photo (attr `source`) with its seed, as `write_pairs` drew it; the draw must give the stored
+    keypoints and descriptors exactly, else ValueError (another photo, OpenCV or sampler: the file cannot be
+    completed). Returns counts."""
+    src, dst = Path(src), Path(dst)
+    if dst.exists():
+        raise FileExistsError(f"{dst} exists: give a new file name (nothing is overwritten)")
+    with h5py.File(src, "r") as f:
+        attrs = dict(f.attrs)
+        if attrs.get("schema_version") != SCHEMA_VERSION or "format" in attrs or "pairs" not in f:
+            raise ValueError(f"{src} is not a homography pair file (schema version {SCHEMA_VERSION})")
+        if attrs.get("features") not in ("sift", "rootsift"):
+            raise ValueError(f"{src} holds {attrs.get('features')} features: only SIFT has sizes and orientations")
+        keys = sorted(f["pairs"])[:max_pairs]
+        tasks = [(int(k), str(f["pairs"][k].attrs["source"]), int(attrs["seed"]), k) for k in keys]
+    init = (str(attrs["features"]), int(attrs["num_keypoints"]), json.loads(attrs["sampler"]), None)
+    with atomic_output(dst) as tmp:
+        with h5py.File(src, "r") as f_src, h5py.File(tmp, "w") as f:
+            f.attrs.update(f_src.attrs)
+            group = f.create_group("pairs")
+            for key in keys:
+                f_src.copy(f_src["pairs"][key], group, key)
+        with h5py.File(tmp, "r+") as f:
+            for key, pair in _run(_replay_one, tasks, init, workers):
+                g = f["pairs"][key]
+                if pair is None:
+                    raise ValueError(f"pair {key}: its photo {g.attrs['source']} cannot be read")
+                same = all(np.array_equal(g[k][()], pair[k]) for k in ("keypoints0", "keypoints1")) and all(
+                    np.array_equal(g[k][()], pair[k].astype(np.float16)) for k in ("descriptors0", "descriptors1"))
+                if not same:
+                    raise ValueError(f"pair {key} of {src} does not draw again as stored: its scales cannot be added")
+                for k in SHAPE_KEYS:
+                    g.create_dataset(k, data=pair[k])
+                if progress:
+                    progress()
+    return {"pairs": len(keys)}
+
+
 def _write_pair(group: h5py.Group, pair: dict, source: str, store_images: bool):
     for key in ("H_0to1", "H_src0", "H_src1", "keypoints0", "keypoints1", "scores0", "scores1", "gt_matches0", "gt_matches1",
                 *(k for k in SHAPE_KEYS if k in pair)):
