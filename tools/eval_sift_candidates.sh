@@ -7,8 +7,11 @@
 # graf1 -> graf3 and graf3 -> graf1 (1024 keypoints; a real pair, an evaluation image: report only, never choose on it),
 # and the mean F1 (val + hard) and pose AUC@10 over both orders. The RootSIFT NN baselines are scored on the same data
 # ("nn-mutual", "nn-ratio": mutual + ratio 0.8). Reports are reused by NAME.
+# SO=1: the same sets with SIFT's sizes and orientations (tools/make_sift_scale_ori_data.sh), for model.scale_ori.
 set -euo pipefail
 R=${R:-runs/sift_cand}
+SETS=data/rootsift DEPTH=data/parallax_val/val_rootsift.h5
+[ -n "${SO:-}" ] && SETS=data/so DEPTH=data/so/parallax_val.h5
 mkdir -p "$R"
 source "$(dirname "$0")/candidate_helpers.sh"  # in_order, score_candidates
 [ -f "$R/H3to1.txt" ] || python -c "import numpy as np, sys; from sam.eval.hpatches import read_homography; \
@@ -18,11 +21,11 @@ score() {  # name, matcher, weights ("" for the baselines)
   [ -n "$w" ] && extra=(--weights "$w")
   for o in "" _sw; do
     for set in val hard; do
-      data=$(in_order "$o" data/rootsift/$set.h5)
+      data=$(in_order "$o" $SETS/$set.h5)
       [ -f "$R/$set${o}_$n.json" ] || samcli eval homography --data "$data" --matcher "$m" --out "$R/$set${o}_$n.json" \
           "${extra[@]}" >/dev/null
     done
-    data=$(in_order "$o" data/parallax_val/val_rootsift.h5)
+    data=$(in_order "$o" "$DEPTH")
     [ -f "$R/depth${o}_$n.json" ] || samcli eval depth-pairs --data "$data" --matcher "$m" --out "$R/depth${o}_$n.json" \
         "${extra[@]}" >/dev/null
   done

@@ -4,20 +4,24 @@
 # Per candidate and θ: F1 / AUC@10 px on the 300 validation pairs (data/rootsift/val.h5) and the 200 hard validation pairs
 # (data/rootsift_hard/hard_val.h5, held-out photos, seed 2), pose AUC@10 and GT F1 on the 294 held-out depth pairs (mean
 # of both orders). The ratio test is scored on the same sets. The hard pairs of Results (seed 1) are not used here.
+# SO=1: the same sets with SIFT's sizes and orientations (tools/make_sift_scale_ori_data.sh), which model.scale_ori
+# candidates need (the others ignore them).
 set -euo pipefail
 R=${R:-runs/sift_sel}
+VAL=data/rootsift/val.h5 HARD_VAL=data/rootsift_hard/hard_val.h5 DEPTH=data/parallax_val/val_rootsift.h5
+[ -n "${SO:-}" ] && VAL=data/so/val.h5 HARD_VAL=data/so/hard_val.h5 DEPTH=data/so/parallax_val.h5
 THETAS=${THETAS:-0.2}
 mkdir -p "$R"
 source "$(dirname "$0")/candidate_helpers.sh"  # in_order
 score() {  # name, matcher, weights ("" for the ratio test), θ ("" for the ratio test)
   local n=$1 m=$2 w=$3 t=$4 extra=() o
   [ -n "$w" ] && extra=(--weights "$w" --match-threshold "$t")
-  for set in val:data/rootsift/val.h5 hard_val:data/rootsift_hard/hard_val.h5; do
+  for set in val:$VAL hard_val:$HARD_VAL; do
     [ -f "$R/${set%%:*}_$n.json" ] || samcli eval homography --data "${set#*:}" --matcher "$m" \
         --out "$R/${set%%:*}_$n.json" "${extra[@]}" >/dev/null
   done
   for o in "" _sw; do
-    [ -f "$R/depth${o}_$n.json" ] || samcli eval depth-pairs --data "$(in_order "$o" data/parallax_val/val_rootsift.h5)" \
+    [ -f "$R/depth${o}_$n.json" ] || samcli eval depth-pairs --data "$(in_order "$o" "$DEPTH")" \
         --matcher "$m" --out "$R/depth${o}_$n.json" "${extra[@]}" >/dev/null
   done
 }

@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import argparse
 import json
-
 from pathlib import Path
+
+import torch
 
 from sam.io.weights import save_weights
 from sam.model import load_sam
@@ -58,9 +59,10 @@ def main():
     model, meta = load_any(a.weights, a.match_threshold)
     if a.average_with:
         states = [model.state_dict()] + [load_any(w)[0].state_dict() for w in a.average_with]
-        # integer buffers (BatchNorm's num_batches_tracked) are kept from the first file
-        model.load_state_dict({k: sum(s[k] for s in states) / len(states) if v.is_floating_point() else v
-                               for k, v in states[0].items()})
+        # integer buffers (BatchNorm's num_batches_tracked) are kept from the first file; weights without
+        # model.scale_ori are those with its input weights at zero (sam.model.encoding), so they average as zeros
+        model.load_state_dict({k: sum(s[k] if k in s or ".scale_ori." not in k else torch.zeros_like(v) for s in states)
+                               / len(states) if v.is_floating_point() else v for k, v in states[0].items()})
     if a.bidirectional:
         model.conf["bidirectional"] = True
     if a.width_confidence is not None:
