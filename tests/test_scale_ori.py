@@ -221,3 +221,29 @@ def test_old_pair_files_are_completed_by_drawing_their_pairs_again(photo_dir, tm
     assert not (tmp_path / "bad.h5").exists() and not list(tmp_path.glob(".bad.h5*"))
     with pytest.raises(FileExistsError):
         add_scale_ori(tmp_path / "old.h5", tmp_path / "done.h5")
+
+
+def test_match_pairs_with_scale_ori_weights_on_old_features_is_one_error_line(tmp_path):
+    """A features.h5 written before SIFT sizes were stored, matched with model.scale_ori weights: exit 1, one line."""
+    from typer.testing import CliRunner
+
+    from sam.io.weights import save_weights
+    from samcli.main import app
+
+    save_weights(SAM({**SMALL, "scale_ori": True}), tmp_path / "so.safetensors", {"features": "rootsift"})
+    sift = build_extractor("rootsift", 64)
+    with h5py.File(tmp_path / "features.h5", "w") as h:
+        for i in (0, 1):
+            img = textured_photo(10 + i, (320, 240))
+            cv2.imwrite(str(tmp_path / f"{i}.png"), img)
+            f = sift.extract(img)
+            g = h.create_group(f"{i}.png")
+            for k, v in hloc.features_to_datasets(Features(f.keypoints, f.scores, f.descriptors, f.image_size)).items():
+                g.create_dataset(k, data=v)
+    (tmp_path / "pairs.txt").write_text("0.png 1.png\n")
+    r = CliRunner().invoke(app, ["match-pairs", str(tmp_path / "pairs.txt"), "--image-dir", str(tmp_path), "--features",
+                                 str(tmp_path / "features.h5"), "--matches", str(tmp_path / "matches.h5"), "--weights",
+                                 str(tmp_path / "so.safetensors"), "--max-keypoints", "64"])
+    assert r.exit_code == 1, r.output
+    assert "scales and orientations" in r.output and "Traceback" not in r.output
+    assert len(r.output.strip().splitlines()) == 1
