@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from sam.data.augment import flip_images, subset_keypoints, swap_images
+from sam.data.augment import flip_images, subset_keypoints, swap_images, swap_pair_file
 from sam.data.pairs import PairDataset, collate, to_model_input
 from sam.features import build_extractor
 from sam.features.base import PAD_SCALE, Features, pair_input
@@ -96,6 +96,8 @@ def test_prepared_pairs_store_them_and_augmentation_keeps_them_with_their_keypoi
     assert torch.equal(flipped["scales0"], item["scales0"])
     inputs = to_model_input(collate([item, item]))
     assert inputs["image0"]["scales"].shape == (2, 64)
+    swap_pair_file(tmp_path / "p.h5", tmp_path / "sw.h5")  # the file-level swap (tools/swap_pairs.py) too
+    assert torch.equal(PairDataset(tmp_path / "sw.h5")[0]["scales0"], item["scales1"])
 
 
 def _with_shapes(data, seed=0):
