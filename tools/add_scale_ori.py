@@ -1,8 +1,8 @@
 """Complete SIFT homography pair files written before they stored keypoint sizes and orientations (model.scale_ori):
     python tools/add_scale_ori.py SRC.h5 DST.h5 [--workers 2] [--max-pairs N]
 Every pair is drawn again from its photo and seed and must give the stored keypoints and descriptors exactly
-(sam.data.prepare.add_scale_ori). Depth pairs are rebuilt instead: `samcli prepare megadepth --features-cache NEW.h5`
-and `samcli prepare depth-pairs` with that cache (README "SAM-RootSIFT r7")."""
+(sam.data.prepare.add_scale_ori). Depth pairs are extracted again instead: `samcli prepare depth-pairs --index INDEX`
+without a features cache (tools/make_sift_scale_ori_data.sh; README "SAM-RootSIFT: keypoint sizes and orientations")."""
 import argparse
 import sys
 import time

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # SAM-RootSIFT's training and validation data again, with SIFT's keypoint sizes and orientations (model.scale_ori),
-# into data/so/ (README "SAM-RootSIFT r7"): the homography pair files are completed by drawing every pair again
+# into data/so/ (README "SAM-RootSIFT: keypoint sizes and orientations"): the homography pair files are completed by drawing every pair again
 # (tools/add_scale_ori.py checks that it gives the stored keypoints), the depth pairs are extracted again from the
 # renders with the same index. Of data/rootsift/train.h5 the first 3,000 of its 6,000 pairs (time). ~35 min on both
 # cores, the training part first:
