@@ -152,6 +152,9 @@ def test_lr_scaling_groups():
     assert groups[0]["lr"] == pytest.approx(1e-4) and groups[0]["weight_decay"] == 0.01
     assert sum(len(g["params"]) for g in groups) == len(named)
     assert len(parameter_groups(named, 1e-4, 0.01, [])) == 2
+    # no weight decay: still matrices and the rest apart, as runs before lr_scaling had them (their checkpoints resume)
+    plain = parameter_groups(named, 1e-4, 0.0, [])
+    assert [len(g["params"]) for g in plain] == [sum(p.ndim >= 2 for _, p in named), sum(p.ndim < 2 for _, p in named)]
     for bad in ([[30, "scale_ori"]], [[0, ["scale_ori"]]], [["x", ["a"]]]):
         with pytest.raises(ValueError, match="lr_scaling takes"):
             parameter_groups(named, 1e-4, 0.01, bad)

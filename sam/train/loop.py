@@ -209,14 +209,14 @@ def parameter_groups(named: list[tuple[str, torch.nn.Parameter]], lr: float, wei
             if any(part in name for part in parts):
                 factor, used[r] = f, True
                 break
-        decay = weight_decay if p.ndim >= 2 else 0.0
-        groups.setdefault((factor, decay), []).append(p)
+        groups.setdefault((factor, p.ndim >= 2), []).append(p)
     unused = [rules[r][1] for r in range(len(rules)) if not used[r]]
     if unused:
         raise ValueError(f"train.lr_scaling: no trainable parameter's name contains any of {unused[0]}")
-    # the unscaled groups first: group 0's lr is the one logged
-    ordered = sorted(groups.items(), key=lambda kv: (kv[0][0] != 1.0, kv[0][1] == 0.0))
-    return [{"params": ps, "lr": lr * f, "weight_decay": d} for (f, d), ps in ordered]
+    # unscaled matrices, then the other unscaled parameters (the two groups of runs before lr_scaling, so that their
+    # checkpoints resume), then the scaled ones; group 0's lr is the one logged
+    ordered = sorted(groups.items(), key=lambda kv: (kv[0][0] != 1.0, not kv[0][1]))
+    return [{"params": ps, "lr": lr * f, "weight_decay": weight_decay if matrix else 0.0} for (f, matrix), ps in ordered]
 
 
 def freeze_parameters(model, prefixes: list[str]) -> list[tuple[str, torch.nn.Parameter]]:
