@@ -23,8 +23,9 @@
 #   INIT=weights/sam_sift.safetensors R=runs/sift_r6_on ARMS="twins twins_lr" STEPS=500 bash tools/arms_sift_hard.sh
 #                                                     # r6 trained on at two step sizes (stopped at step 50
 #                                                     # for the next one: not measured)
-#   SO=1 INIT=weights/sam_sift.safetensors R=runs/sift_r6_so ARMS="twins twins_so" STEPS=400 bash tools/arms_sift_hard.sh
+#   SO=1 INIT=weights/sam_sift.safetensors R=runs/sift_r6_so ARMS="twins twins_so" STEPS=500 bash tools/arms_sift_hard.sh
 #                                                     # r6 trained on with and without sizes and orientations
+#                                                     # (both stopped at step 350, 78 min; lever adopted, no release)
 # Data of the hard arm (6 min on both cores) and the hard validation pairs used to choose between the arms (the
 # held-out photos, seed 2; the hard pairs of Results are seed 1):
 #   samcli prepare homography --images data/train_photos --features rootsift --preset hard \
