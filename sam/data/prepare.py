@@ -142,15 +142,6 @@ def _make_one(task):
     return index, path, make_pair(photo, _WORKER["cfg"], _WORKER["extractor"], _WORKER["num_keypoints"], rng)
 
 
-def _replay_one(task):
-    index, path, seed, key = task
-    photo = _load_photo(path)
-    if photo is None:
-        return key, None
-    return key, make_pair(photo, _WORKER["cfg"], _WORKER["extractor"], _WORKER["num_keypoints"],
-                          np.random.default_rng([seed, index]))
-
-
 def add_scale_ori(src, dst, workers: int = 1, max_pairs: int | None = None, progress=None) -> dict:
     """A copy of the SIFT homography pair file `src`, written before pair files stored keypoint sizes and
     orientations, with scales0/1 and oris0/1 added (only its first `max_pairs` pairs, when given). Each pair is drawn
@@ -167,7 +158,9 @@ def add_scale_ori(src, dst, workers: int = 1, max_pairs: int | None = None, prog
         if attrs.get("features") not in ("sift", "rootsift"):
             raise ValueError(f"{src} holds {attrs.get('features')} features: only SIFT has sizes and orientations")
         keys = sorted(f["pairs"])[:max_pairs]
-        tasks = [(int(k), str(f["pairs"][k].attrs["source"]), int(attrs["seed"]), k) for k in keys]
+        # the tasks of write_pairs: a pair's group is named by its index in the draw
+        tasks = [(int(k), str(f["pairs"][k].attrs["source"]), int(attrs["seed"])) for k in keys]
+    key_of = {int(k): k for k in keys}
     init = (str(attrs["features"]), int(attrs["num_keypoints"]), json.loads(attrs["sampler"]), None)
     with atomic_output(dst) as tmp:
         with h5py.File(src, "r") as f_src, h5py.File(tmp, "w") as f:
@@ -176,7 +169,8 @@ def add_scale_ori(src, dst, workers: int = 1, max_pairs: int | None = None, prog
             for key in keys:
                 f_src.copy(f_src["pairs"][key], group, key)
         with h5py.File(tmp, "r+") as f:
-            for key, pair in _run(_replay_one, tasks, init, workers):
+            for index, _, pair in _run(_make_one, tasks, init, workers):
+                key = key_of[index]
                 g = f["pairs"][key]
                 if pair is None:
                     raise ValueError(f"pair {key}: its photo {g.attrs['source']} cannot be read")
