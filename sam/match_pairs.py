@@ -27,7 +27,7 @@ import torch
 from .cancel import check_cancelled
 from .defaults import DEFAULT_MAX_KEYPOINTS
 from .features import Features
-from .features.base import require_descriptor_dim
+from .features.base import batch_input, require_descriptor_dim
 from .io import hloc
 from .io.atomic import remove_stale_temporaries
 from .io.images import decode_image
@@ -50,29 +50,6 @@ class MatchPairsReport:
 
 
 # ---------------------------------------------------------------- batched model calls
-def pad_batch(feats: list[Features], device="cpu") -> dict:
-    """Stack features of B images, zero-padded to the largest count M, for the model:
-    keypoints [B, M, 2], descriptors [B, M, D], scores [B, M], image_size [B, 2] (W, H), mask [B, M] (True = real),
-    and scales / oris [B, M] when every image has them (padding: scale 1, orientation 0)."""
-    B = len(feats)
-    M = max(len(f) for f in feats)
-    D = feats[0].descriptors.shape[1]
-    kpts = np.zeros((B, M, 2), np.float32)
-    desc = np.zeros((B, M, D), np.float32)
-    scores = np.zeros((B, M), np.float32)
-    mask = np.zeros((B, M), bool)
-    for b, f in enumerate(feats):
-        n = len(f)
-        kpts[b, :n], desc[b, :n], scores[b, :n], mask[b, :n] = f.keypoints, f.descriptors, f.scores, True
-    size = np.array([f.image_size for f in feats], np.float32)
-    arrays = {"keypoints": kpts, "descriptors": desc, "scores": scores, "image_size": size, "mask": mask}
-    if all(f.has_scale_ori for f in feats):
-        arrays["scales"], arrays["oris"] = np.ones((B, M), np.float32), np.zeros((B, M), np.float32)
-        for b, f in enumerate(feats):
-            arrays["scales"][b, :len(f)], arrays["oris"][b, :len(f)] = f.scales, f.oris
-    return {k: torch.from_numpy(v).to(device) for k, v in arrays.items()}
-
-
 @torch.inference_mode()
 def match_batch(model, pairs: list[tuple[Features, Features]], device="cpu") -> list[tuple[np.ndarray, np.ndarray]]:
     """(matches0 [N0] int64, matching_scores0 [N0] float32) for each pair, B pairs in one model call.
@@ -85,8 +62,8 @@ def match_batch(model, pairs: list[tuple[Features, Features]], device="cpu") -> 
         else:
             todo.append(i)
     if todo:
-        pred = model({"image0": pad_batch([pairs[i][0] for i in todo], device),
-                      "image1": pad_batch([pairs[i][1] for i in todo], device)})
+        pred = model({"image0": batch_input([pairs[i][0] for i in todo], device),
+                      "image1": batch_input([pairs[i][1] for i in todo], device)})
         m0, s0 = pred["matches0"].cpu().numpy(), pred["matching_scores0"].cpu().numpy()
         for b, i in enumerate(todo):
             n0 = len(pairs[i][0])

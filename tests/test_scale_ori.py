@@ -10,9 +10,8 @@ import torch
 from sam.data.augment import flip_images, subset_keypoints, swap_images, swap_pair_file
 from sam.data.pairs import PairDataset, collate, to_model_input
 from sam.features import build_extractor
-from sam.features.base import PAD_SCALE, Features, pair_input
+from sam.features.base import PAD_SCALE, Features, batch_input, pair_input
 from sam.io import hloc
-from sam.match_pairs import pad_batch
 from sam.model.matcher import SAM
 from sam.train.loop import initial_weights, parameter_groups
 
@@ -73,9 +72,9 @@ def test_hloc_feature_files_keep_scales_and_orientations(tmp_path):
         back, plain = Features(**hloc.read_feature_arrays(h, "a.png")), Features(**hloc.read_feature_arrays(h, "b.png"))
     assert np.array_equal(back.scales, f.scales) and np.array_equal(back.oris, f.oris)
     assert not plain.has_scale_ori
-    batch = pad_batch([f, back.select(np.arange(10))])
+    batch = batch_input([f, back.select(np.arange(10))])
     assert batch["scales"].shape == (2, len(f)) and torch.equal(batch["oris"][1, :10], torch.from_numpy(f.oris[:10]))
-    assert "scales" not in pad_batch([f, plain]) and "scales" in pair_input(f, f)["image0"]
+    assert "scales" not in batch_input([f, plain]) and "scales" in pair_input(f, f)["image0"]
 
 
 def test_prepared_pairs_store_them_and_augmentation_keeps_them_with_their_keypoints(photo_dir, tmp_path):

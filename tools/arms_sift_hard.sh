@@ -11,6 +11,7 @@
 #   twins_lr twins at lr 1e-4 (60 warm-up steps) instead of 3e-5: in-loop F1 stayed flat for r6's 500 steps at 3e-5
 #   twins_so twins with SIFT's keypoint sizes and orientations as inputs (model.scale_ori), their new weights at
 #         30 x lr (train.lr_scaling); needs the data of tools/make_sift_scale_ori_data.sh (SO=1 reads it)
+#   twins_so_lr twins_so at lr 1e-4 (60 warm-up steps), its new weights at 10 x lr (1e-3, as twins_so's 9e-4)
 # They start from INIT (default r3, weights/previous/sam_sift_r3.safetensors, for r4); in-loop validation on the split's 150 held-out pairs.
 #   bash tools/arms_sift_hard.sh                      # both arms (r4: both stopped at step 350, 75 min)
 #   ARMS=hard THREADS=2 bash tools/arms_sift_hard.sh --resume   # one arm on both cores, from its last checkpoint
@@ -59,7 +60,9 @@ run_arm() {
       --set train.warmup_steps=60" ;;
     twins_so) extra="--set data.ground_truth_px=[3,3] --set data.ground_truth_ties=descriptor --set model.scale_ori=true \
       --set train.lr_scaling=[[30,[scale_ori]]]" ;;
-    *) echo "unknown arm $1 (base, hard, tight, twins, twins_lr, twins_so)" >&2; exit 2 ;;
+    twins_so_lr) extra="--set data.ground_truth_px=[3,3] --set data.ground_truth_ties=descriptor --set model.scale_ori=true \
+      --set train.lr=1e-4 --set train.warmup_steps=60 --set train.lr_scaling=[[10,[scale_ori]]]" ;;
+    *) echo "unknown arm $1 (base, hard, tight, twins, twins_lr, twins_so, twins_so_lr)" >&2; exit 2 ;;
   esac
   # shellcheck disable=SC2086
   OMP_NUM_THREADS=$THREADS samcli train $COMMON $DATA $extra --out $R/$1 "${@:2}" > $R/$1.log 2>&1

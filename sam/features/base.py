@@ -169,18 +169,32 @@ def image_key(gray: np.ndarray) -> tuple:
     return gray.shape, hashlib.blake2b(gray.tobytes(), digest_size=16).digest()
 
 
-def pair_input(f0: Features, f1: Features, device="cpu") -> dict:
-    """The matcher input {"image0", "image1"} of one pair: keypoints [1, M, 2], descriptors [1, M, D],
-    scores [1, M], image_size [1, 2] (W, H), and scales / oris [1, M] where the features have them, float32
-    tensors on `device`."""
+def batch_input(feats: list[Features], device="cpu", mask: bool = True) -> dict:
+    """One image side of the matcher input for B images, zero-padded to the largest count M: keypoints [B, M, 2],
+    descriptors [B, M, D], scores [B, M], image_size [B, 2] (W, H), float32 tensors on `device`; mask [B, M] (True =
+    real) unless `mask` is False; scales / oris [B, M] when every image has them (padding: PAD_SCALE, 0)."""
     import torch
 
-    def image(f: Features) -> dict:
-        as_t = lambda a: torch.from_numpy(np.asarray(a, np.float32))[None].to(device)  # noqa: E731
-        out = {"keypoints": as_t(f.keypoints), "descriptors": as_t(f.descriptors), "scores": as_t(f.scores),
-               "image_size": torch.tensor([f.image_size], dtype=torch.float32, device=device)}
-        if f.has_scale_ori:
-            out["scales"], out["oris"] = as_t(f.scales), as_t(f.oris)
-        return out
+    B, M, D = len(feats), max(len(f) for f in feats), feats[0].descriptors.shape[1]
+    arrays = {"keypoints": np.zeros((B, M, 2), np.float32), "descriptors": np.zeros((B, M, D), np.float32),
+              "scores": np.zeros((B, M), np.float32)}
+    with_shape = all(f.has_scale_ori for f in feats)
+    if with_shape:
+        arrays["scales"], arrays["oris"] = np.full((B, M), PAD_SCALE, np.float32), np.zeros((B, M), np.float32)
+    real = np.zeros((B, M), bool)
+    for b, f in enumerate(feats):
+        n = len(f)
+        arrays["keypoints"][b, :n], arrays["descriptors"][b, :n], arrays["scores"][b, :n] = \
+            f.keypoints, f.descriptors, f.scores
+        real[b, :n] = True
+        if with_shape:
+            arrays["scales"][b, :n], arrays["oris"][b, :n] = f.scales, f.oris
+    arrays["image_size"] = np.array([f.image_size for f in feats], np.float32).reshape(B, 2)
+    if mask:
+        arrays["mask"] = real
+    return {k: torch.from_numpy(v).to(device) for k, v in arrays.items()}
 
-    return {"image0": image(f0), "image1": image(f1)}
+
+def pair_input(f0: Features, f1: Features, device="cpu") -> dict:
+    """The matcher input {"image0", "image1"} of one pair: `batch_input` of B = 1 without a mask (nothing is padded)."""
+    return {"image0": batch_input([f0], device, mask=False), "image1": batch_input([f1], device, mask=False)}

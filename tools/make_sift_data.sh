@@ -1,0 +1,60 @@
+#!/usr/bin/env bash
+# SAM-RootSIFT's training and validation data on a fresh machine (data/ is not in git), with SIFT's keypoint sizes
+# and orientations, straight into the files that `SO=1` reads (tools/arms_sift_hard.sh, eval_sift_selection.sh,
+# eval_sift_candidates.sh); ~40 min on 2 cores. Steps whose output exists are skipped, so an interrupted run resumes.
+#   bash tools/make_sift_data.sh
+# The recipes are those of README "SAM-RootSIFT r2 … r4" and tools/make_aliked_data.sh (same photos, split, seeds),
+# so the validation and test files are the same pairs as before. One difference: data/so/train.h5 is 3,000 fresh
+# pairs (seed 5) of all 180 training photos, where tools/make_sift_scale_ori_data.sh kept the first 3,000 of the
+# old 6,000-pair file, which are of the first 90 photos only (pair i is of photo i·180/num_pairs).
+# A machine that still has the pair files from before sizes existed: tools/make_sift_scale_ori_data.sh instead.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PHOTOS=(--images /usr/share/wallpapers --images /usr/share/backgrounds --images /usr/share/desktop-base)
+PACKAGES="plasma-workspace-wallpapers mate-backgrounds gnome-backgrounds ukui-wallpapers desktop-base lomiri-wallpapers
+  lomiri-wallpapers-16.04 lomiri-wallpapers-20.04 sway-backgrounds"
+# shellcheck disable=SC2086
+dpkg -s $PACKAGES >/dev/null 2>&1 || DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $PACKAGES >/dev/null
+mkdir -p data/split data/so data/rootsift data/rootsift_hard
+log() { echo "[$(date +%H:%M:%S)] $*"; }
+pairs() {  # out, then samcli prepare homography's arguments
+  local out=$1; shift
+  [ -f "$out" ] || samcli prepare homography "$@" --features rootsift --workers 1 >/dev/null
+}
+scenes() {  # folder, textures, first seed, last seed, depth pair file
+  local d=$1 tex=$2 first=$3 last=$4 out=$5 s
+  [ -f "$out" ] && return
+  for s in $(seq "$first" "$last"); do
+    [ -d "$d/scene$s" ] || samcli prepare synthetic-scene --out "$d" --views 9 --seed "$s" --size 640 480 \
+        --name "scene$s" --textures "$tex" >/dev/null
+  done
+  [ -f "$d/index_rootsift.npz" ] || samcli prepare megadepth --root "$d" --out "$d/index_rootsift.npz" \
+      --pairs-per-scene 30 --features-cache "$d/rootsift.h5" --features rootsift --num-keypoints 512 --long-side 640 >/dev/null
+  samcli prepare depth-pairs --index "$d/index_rootsift.npz" --features-cache "$d/rootsift.h5" --features rootsift \
+      --num-keypoints 512 --long-side 640 --out "$out" >/dev/null
+}
+
+log "photo split (180 / 46 photos)"  # the split of tools/make_aliked_data.sh; its 850 / 150 pairs train / validate in the loop
+pairs data/split/train_rootsift.h5 "${PHOTOS[@]}" --out data/split/train_rootsift.h5 --val-out data/split/val_rootsift.h5 \
+    --num-pairs 1000 --val-fraction 0.15 --seed 3
+python tools/link_training_photos.py data/split/train_rootsift.h5 data/train_photos
+python tools/link_training_photos.py data/split/val_rootsift.h5 data/val_photos
+ln -sf ../split/train_rootsift.h5 data/so/split_train.h5
+ln -sf ../split/val_rootsift.h5 data/so/split_val.h5
+
+export OMP_NUM_THREADS=1  # two jobs side by side, one core each
+log "rendered scenes and their depth pairs | homography pairs"
+{ scenes data/parallax data/train_photos 100 139 data/so/parallax_train.h5
+  scenes data/parallax_val data/val_photos 200 211 data/so/parallax_val.h5; } &
+{ pairs data/so/train.h5 --images data/train_photos --out data/so/train.h5 --num-pairs 3000 --seed 5
+  # --only-val writes only --val-out (--out names the train file it would have made)
+  pairs data/so/val.h5 "${PHOTOS[@]}" --out data/rootsift/unused_train.h5 --val-out data/so/val.h5 --only-val \
+      --num-pairs 300 --val-fraction 0.15 --seed 0
+  pairs data/so/hard_val.h5 --images data/val_photos --preset hard --out data/so/hard_val.h5 --num-pairs 200 --seed 2
+  pairs data/so/hard.h5 "${PHOTOS[@]}" --out data/rootsift/unused_train.h5 --val-out data/so/hard.h5 --only-val \
+      --preset hard --num-pairs 200 --val-fraction 0.15 --seed 1; } &
+wait
+for f in val hard parallax_val; do
+  [ -f "data/so/${f}_swapped.h5" ] || python tools/swap_pairs.py "data/so/$f.h5" "data/so/${f}_swapped.h5"
+done
+log "done"
