@@ -286,6 +286,9 @@ def test_feature_cache_gives_the_same_items(scene, tmp_path):
     cached = MegaDepthDataset(index, long_side=200, num_keypoints=100, max_pairs=1, cache=cache)[0]
     np.testing.assert_allclose(cached["keypoints0"].numpy(), live["keypoints0"].numpy(), atol=1e-3)
     assert torch.equal(cached["gt_matches0"], live["gt_matches0"])
+    # SIFT's sizes and orientations survive the cache (model.scale_ori trains on them)
+    np.testing.assert_allclose(cached["scales0"].numpy(), live["scales0"].numpy(), rtol=1e-4)
+    assert torch.equal(cached["oris0"], live["oris0"])
     with pytest.raises(ValueError, match="feature cache"):
         MegaDepthDataset(index, long_side=320, num_keypoints=100, cache=cache)
 

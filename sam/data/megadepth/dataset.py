@@ -154,10 +154,8 @@ def cache_features(index, out, root=None, long_side: int | None = 960, num_keypo
             except ImageError as e:
                 failed.append((name, str(e)))
                 continue
-            feats = extractor.extract(img)
             size = (round(img.shape[1] / sx), round(img.shape[0] / sy))
-            kpts = (feats.keypoints + 0.5) / np.array([sx, sy], np.float32) - 0.5  # pixel centres, original image
-            feats = type(feats)(kpts.astype(np.float32), feats.scores, feats.descriptors, size)
+            feats = extractor.extract(img).scaled(1 / sx, 1 / sy, size)  # original pixels; SIFT's sizes with them
             g = f.create_group(name)
             for key, value in features_to_datasets(feats).items():
                 g.create_dataset(key, data=value)
