@@ -10,7 +10,7 @@
 #         twin whose descriptor is not the look-alike, and 6 % of the keypoints (twins not paired) are ignored
 #   twins_lr twins at lr 1e-4 (60 warm-up steps) instead of 3e-5: in-loop F1 stayed flat for r6's 500 steps at 3e-5
 #   twins_so twins with SIFT's keypoint sizes and orientations as inputs (model.scale_ori), their new weights at
-#         30 x lr (train.lr_scaling); needs the data of tools/make_sift_scale_ori_data.sh (SO=1 reads it)
+#         30 x lr (train.lr_scaling); needs data/so/ (SO=1 reads it: tools/make_sift_data.sh)
 #   twins_so_lr twins_so at lr 1e-4 (60 warm-up steps), its new weights at 10 x lr (1e-3, as twins_so's 9e-4)
 # They start from INIT (default r3, weights/previous/sam_sift_r3.safetensors, for r4); in-loop validation on the split's 150 held-out pairs.
 #   bash tools/arms_sift_hard.sh                      # both arms (r4: both stopped at step 350, 75 min)
@@ -27,6 +27,8 @@
 #   SO=1 INIT=weights/sam_sift.safetensors R=runs/sift_r6_so ARMS="twins twins_so" STEPS=500 bash tools/arms_sift_hard.sh
 #                                                     # r6 trained on with and without sizes and orientations
 #                                                     # (both stopped at step 350, 78 min; lever adopted, no release)
+#   SO=1 INIT=weights/candidates/sam_sift_scale_ori_350.safetensors R=runs/sift_so_on ARMS="twins_so twins_so_lr" \
+#       STEPS=400 bash tools/arms_sift_hard.sh        # twins_so trained on at two step sizes (data of make_sift_data.sh)
 # Data of the hard arm (6 min on both cores) and the hard validation pairs used to choose between the arms (the
 # held-out photos, seed 2; the hard pairs of Results are seed 1):
 #   samcli prepare homography --images data/train_photos --features rootsift --preset hard \

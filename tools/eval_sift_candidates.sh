@@ -7,7 +7,7 @@
 # graf1 -> graf3 and graf3 -> graf1 (1024 keypoints; a real pair, an evaluation image: report only, never choose on it),
 # and the mean F1 (val + hard) and pose AUC@10 over both orders. The RootSIFT NN baselines are scored on the same data
 # ("nn-mutual", "nn-ratio": mutual + ratio 0.8). Reports are reused by NAME.
-# SO=1: the same sets with SIFT's sizes and orientations (tools/make_sift_scale_ori_data.sh), for model.scale_ori.
+# SO=1: the same sets with SIFT's sizes and orientations (data/so/: tools/make_sift_data.sh), for model.scale_ori.
 set -euo pipefail
 R=${R:-runs/sift_cand}
 SETS=data/rootsift DEPTH=data/parallax_val/val_rootsift.h5

@@ -4,7 +4,7 @@
 # Per candidate and θ: F1 / AUC@10 px on the 300 validation pairs (data/rootsift/val.h5) and the 200 hard validation pairs
 # (data/rootsift_hard/hard_val.h5, held-out photos, seed 2), pose AUC@10 and GT F1 on the 294 held-out depth pairs (mean
 # of both orders). The ratio test is scored on the same sets. The hard pairs of Results (seed 1) are not used here.
-# SO=1: the same sets with SIFT's sizes and orientations (tools/make_sift_scale_ori_data.sh), which model.scale_ori
+# SO=1: the same sets with SIFT's sizes and orientations (data/so/: tools/make_sift_data.sh), which model.scale_ori
 # candidates need (the others ignore them).
 set -euo pipefail
 R=${R:-runs/sift_sel}
