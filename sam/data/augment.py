@@ -28,6 +28,7 @@ import h5py
 import numpy as np
 import torch
 
+from ..features.base import SHAPE_FIELDS
 from .pairs import open_pairs
 
 default_conf = {
@@ -41,7 +42,7 @@ default_conf = {
 }
 
 _SIDE_KEYS = ("keypoints", "scores", "descriptors", "gt_matches", "teacher_idx", "teacher_logp", "K", "image_size",
-              "scales", "oris")
+              *SHAPE_FIELDS)
 
 
 def _side_name(name: str) -> str | None:
@@ -136,7 +137,7 @@ def subset_keypoints(item: dict, keep0: torch.Tensor, keep1: torch.Tensor) -> di
         new_index.append(idx)
     for i in (0, 1):
         other = new_index[1 - i]
-        for base in ("keypoints", "scores", "descriptors", "teacher_logp", "scales", "oris"):
+        for base in ("keypoints", "scores", "descriptors", "teacher_logp", *SHAPE_FIELDS):
             if f"{base}{i}" in item:
                 out[f"{base}{i}"] = item[f"{base}{i}"][keeps[i]]
         gt = item[f"gt_matches{i}"][keeps[i]]

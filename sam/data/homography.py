@@ -10,6 +10,7 @@ from dataclasses import asdict, dataclass
 import cv2
 import numpy as np
 
+from ..features.base import pair_shape_arrays
 from ..geometry import homography_ground_truth
 
 
@@ -136,12 +137,7 @@ def make_pair(photo_gray: np.ndarray, cfg: HomographyConfig, extractor, num_keyp
         "scores0": f0.scores, "scores1": f1.scores,
         "descriptors0": f0.descriptors, "descriptors1": f1.descriptors,
         "gt_matches0": gt0, "gt_matches1": gt1,
-        **shape_arrays(f0, f1),
+        **pair_shape_arrays(f0, f1),
     }
 
 
-def shape_arrays(f0, f1) -> dict:
-    """scales0/1 and oris0/1 of a pair's features (sam.features.Features) where the detector gives them (SIFT)."""
-    if not (f0.has_scale_ori and f1.has_scale_ori):
-        return {}
-    return {"scales0": f0.scales, "scales1": f1.scales, "oris0": f0.oris, "oris1": f1.oris}

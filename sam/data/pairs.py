@@ -7,6 +7,7 @@ import h5py
 import numpy as np
 import torch
 
+from ..features.base import SHAPE_FIELDS
 from ..geometry import homography_ground_truth
 from .prepare import SCHEMA_VERSION, SHAPE_KEYS
 
@@ -113,7 +114,7 @@ def to_model_input(batch: dict, mask_padding: bool = False) -> dict:
     as if they were not there."""
     out = {f"image{i}": {"keypoints": batch[f"keypoints{i}"], "descriptors": batch[f"descriptors{i}"],
                          "scores": batch[f"scores{i}"], "image_size": batch.get(f"image_size{i}", batch["image_size"]),
-                         **{k: batch[f"{k}{i}"] for k in ("scales", "oris") if f"{k}{i}" in batch}}
+                         **{k: batch[f"{k}{i}"] for k in SHAPE_FIELDS if f"{k}{i}" in batch}}
            for i in (0, 1)}
     if mask_padding:
         for i in (0, 1):

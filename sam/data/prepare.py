@@ -25,12 +25,13 @@ import torch
 
 from ..cancel import check_cancelled
 from ..features import build_extractor
+from ..features.base import SHAPE_FIELDS
 from ..io.atomic import atomic_output
 from ..io.images import ImageError, list_images, read_image
 from .homography import HomographyConfig, make_pair
 
 SCHEMA_VERSION = 1
-SHAPE_KEYS = ("scales0", "scales1", "oris0", "oris1")  # optional: SIFT's keypoint size, orientation
+SHAPE_KEYS = tuple(f"{k}{i}" for k in SHAPE_FIELDS for i in (0, 1))  # optional: SIFT's keypoint size, orientation
 SOURCE_LONG_SIDE = 1600  # photos are decoded once per worker and kept at this size
 
 

@@ -17,6 +17,7 @@ import h5py
 import numpy as np
 import torch
 
+from ..features.base import SHAPE_FIELDS
 from ..geometry import homography_ground_truth
 from ..io.images import ImageError, decode_image
 from .homography import HomographyConfig, sample_pair_geometry
@@ -132,7 +133,7 @@ class ViewPairDataset(torch.utils.data.Dataset):
         g = self._file["pairs"][view[0]]
         i = view[1]
         return {name: torch.from_numpy(np.asarray(g[f"{name}{i}"])).float()
-                for name in ("keypoints", "scores", "descriptors", "scales", "oris") if f"{name}{i}" in g}
+                for name in ("keypoints", "scores", "descriptors", *SHAPE_FIELDS) if f"{name}{i}" in g}
 
     def __getitem__(self, i: int) -> dict:
         if self._file is None:  # opened lazily: one handle per process

@@ -13,6 +13,7 @@ def require_descriptor_dim(dim, expected, source: str, consumer: str, hint: str 
         raise ValueError(f"{source} gives {int(dim)}-d descriptors but {consumer} takes {int(expected)}-d{hint}")
 
 
+SHAPE_FIELDS = ("scales", "oris")  # the optional per-keypoint fields of `Features` (SIFT's size and orientation)
 PAD_SCALE = 6.0  # px: the size at which `describe` computes descriptors of points it was given (SIFT)
 
 
@@ -167,6 +168,14 @@ def image_key(gray: np.ndarray) -> tuple:
     import hashlib
 
     return gray.shape, hashlib.blake2b(gray.tobytes(), digest_size=16).digest()
+
+
+def pair_shape_arrays(f0: Features, f1: Features) -> dict:
+    """scales0/1 and oris0/1 of a pair's features, as pair files and training items store them, where both images
+    have them (SIFT); else {}."""
+    if not (f0.has_scale_ori and f1.has_scale_ori):
+        return {}
+    return {f"{k}{i}": getattr(f, k) for k in SHAPE_FIELDS for i, f in enumerate((f0, f1))}
 
 
 def batch_input(feats: list[Features], device="cpu", mask: bool = True) -> dict:

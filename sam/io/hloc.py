@@ -21,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..features.base import SHAPE_FIELDS  # optional: SIFT's keypoint size and orientation
 from .atomic import atomic_output
 
 REQUIRED_FEATURES = ("keypoints", "descriptors", "scores", "image_size")
-SHAPE_FEATURES = ("scales", "oris")  # optional: SIFT's keypoint size and orientation
 REQUIRED_MATCHES = ("matches0", "matching_scores0")
 
 
@@ -138,7 +138,7 @@ def features_to_datasets(feats) -> dict:
            "descriptors": np.ascontiguousarray(np.asarray(feats.descriptors, np.float32).T),
            "scores": np.asarray(feats.scores, np.float32).reshape(-1),
            "image_size": np.asarray(feats.image_size, np.int64).reshape(2)}
-    for key in SHAPE_FEATURES:
+    for key in SHAPE_FIELDS:
         if getattr(feats, key, None) is not None:
             out[key] = np.asarray(getattr(feats, key), np.float32).reshape(-1)
     return out
@@ -170,8 +170,8 @@ def read_feature_arrays(f, name: str) -> dict:
     out = {"keypoints": np.asarray(g["keypoints"][()], np.float32), "scores": np.asarray(g["scores"][()], np.float32),
            "descriptors": np.ascontiguousarray(np.asarray(g["descriptors"][()], np.float32).T),
            "image_size": (int(size[0]), int(size[1]))}
-    if all(k in g for k in SHAPE_FEATURES):
-        shape = {k: np.asarray(g[k][()], np.float32).reshape(-1) for k in SHAPE_FEATURES}
+    if all(k in g for k in SHAPE_FIELDS):
+        shape = {k: np.asarray(g[k][()], np.float32).reshape(-1) for k in SHAPE_FIELDS}
         if any(len(v) != len(out["keypoints"]) for v in shape.values()):
             raise H5FormatError(f"scales / oris of '{name}' in {f.filename} do not have one value per keypoint")
         out.update(shape)

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from ..depth import DepthError, depth_ground_truth, pixel_K, read_depth, relative_pose, scale_K
-from ..homography import shape_arrays
+from ...features.base import pair_shape_arrays
 from .index import read_index
 
 
@@ -110,7 +110,7 @@ class MegaDepthDataset:
                 "gt_matches0": t(gt0, torch.long), "gt_matches1": t(gt1, torch.long),
                 "image_size": t(size0), "image_size0": t(size0), "image_size1": t(size1),
                 "K0": t(K0), "K1": t(K1), "T_0to1": t(T), "overlap": t(float(d["overlap"][i])),
-                **{k: t(v) for k, v in shape_arrays(f0, f1).items()}}
+                **{k: t(v) for k, v in pair_shape_arrays(f0, f1).items()}}
 
     def __getitem__(self, i: int) -> dict:
         import warnings
