@@ -25,11 +25,11 @@ def test_shipped_weights_load_with_their_config():
 
 @pytest.mark.parametrize("order", ["graf1->graf3", "graf3->graf1"])
 def test_graf_against_the_nn_baselines(order, graf_h3to1):
-    """The shipped model (r5: r4 trained on without the ignore band) on the same 1024 RootSIFT keypoints as the
-    baselines, in either image order: more correct matches than NN+mutual+ratio(0.8) (measured 295 of 424 against
-    205 / 212), more precise than NN+mutual (69.6 against 50.4 %), and a usable homography. (The issue's goal also asks
-    precision >= 80 %, which it does not reach yet: see README, Results.) r4 before it gave 293 correct of 431, r3 295
-    of 428, r2 252 of 387."""
+    """The shipped model (r7: r6 trained on with SIFT's sizes and orientations) on the same 1024 RootSIFT keypoints as
+    the baselines, in either image order: more correct matches than NN+mutual+ratio(0.8) (measured 292 of 406 against
+    205 / 212), more precise than NN+mutual (71.9 against 50.4 %), and a usable homography. (The issue's goal also asks
+    precision >= 80 %, which it does not reach yet: see README, Results.) r6 before it gave 295 correct of 418, r5 295
+    of 424, r4 293 of 431, r3 295 of 428, r2 252 of 387."""
     images, H = (ASSETS / "graf1.png", ASSETS / "graf3.png"), ASSETS / "H1to3p.xml"
     if order == "graf3->graf1":
         images, H = images[::-1], graf_h3to1
