@@ -21,11 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..features.base import SHAPE_FIELDS  # optional: SIFT's keypoint size and orientation
 from .atomic import atomic_output
 
 REQUIRED_FEATURES = ("keypoints", "descriptors", "scores", "image_size")
 REQUIRED_MATCHES = ("matches0", "matching_scores0")
+# optional: SIFT's keypoint size and orientation; sam.features.base.SHAPE_FIELDS (file formats sit below the features
+# layer and do not import it, tests/test_layers.py)
+SHAPE_FEATURES = ("scales", "oris")
 
 
 class H5FormatError(ValueError):
@@ -138,7 +140,7 @@ def features_to_datasets(feats) -> dict:
            "descriptors": np.ascontiguousarray(np.asarray(feats.descriptors, np.float32).T),
            "scores": np.asarray(feats.scores, np.float32).reshape(-1),
            "image_size": np.asarray(feats.image_size, np.int64).reshape(2)}
-    for key in SHAPE_FIELDS:
+    for key in SHAPE_FEATURES:
         if getattr(feats, key, None) is not None:
             out[key] = np.asarray(getattr(feats, key), np.float32).reshape(-1)
     return out
@@ -170,8 +172,8 @@ def read_feature_arrays(f, name: str) -> dict:
     out = {"keypoints": np.asarray(g["keypoints"][()], np.float32), "scores": np.asarray(g["scores"][()], np.float32),
            "descriptors": np.ascontiguousarray(np.asarray(g["descriptors"][()], np.float32).T),
            "image_size": (int(size[0]), int(size[1]))}
-    if all(k in g for k in SHAPE_FIELDS):
-        shape = {k: np.asarray(g[k][()], np.float32).reshape(-1) for k in SHAPE_FIELDS}
+    if all(k in g for k in SHAPE_FEATURES):
+        shape = {k: np.asarray(g[k][()], np.float32).reshape(-1) for k in SHAPE_FEATURES}
         if any(len(v) != len(out["keypoints"]) for v in shape.values()):
             raise H5FormatError(f"scales / oris of '{name}' in {f.filename} do not have one value per keypoint")
         out.update(shape)
