@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # SAM-RootSIFT's training and validation data on a fresh machine (data/ is not in git), with SIFT's keypoint sizes
 # and orientations, straight into the files that `SO=1` reads (tools/arms_sift_hard.sh, eval_sift_selection.sh,
-# eval_sift_candidates.sh); ~30 min on 2 cores (29 on an AMD EPYC). Steps whose output exists are skipped, so an interrupted run resumes.
+# eval_sift_candidates.sh); ~30 min on 2 cores (29 on an AMD EPYC). Steps whose output exists are skipped, so an
+# interrupted run resumes.
 #   bash tools/make_sift_data.sh
 # The recipes are those of README "SAM-RootSIFT r2 … r4" and tools/make_aliked_data.sh (same photos, split, seeds),
 # so the validation and test files are the same pairs as before. One difference: data/so/train.h5 is 3,000 fresh
