@@ -28,6 +28,7 @@ PACKAGES="plasma-workspace-wallpapers mate-backgrounds gnome-backgrounds ukui-wa
 dpkg -s $PACKAGES >/dev/null 2>&1 || DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $PACKAGES >/dev/null
 mkdir -p data/aliked data/split data/kpval
 log() { echo "[$(date +%H:%M:%S)] $*"; }
+source tools/scene_helpers.sh  # scene_depth_pairs
 
 split_photos() {  # RootSIFT is ~50x cheaper than ALIKED: the same split's photos, in 5-13 minutes (one core)
   [ -f data/split/train_rootsift.h5 ] || samcli prepare homography "${PHOTOS[@]}" --features rootsift \
@@ -37,17 +38,6 @@ split_photos() {  # RootSIFT is ~50x cheaper than ALIKED: the same split's photo
   python tools/link_training_photos.py data/split/val_rootsift.h5 data/val_photos
 }
 
-scenes() {  # folder, textures, first seed, last seed, pair file name
-  local d=$1 tex=$2 first=$3 last=$4 name=$5 s
-  [ -f "$d/$name.h5" ] && return
-  for s in $(seq "$first" "$last"); do
-    [ -d "$d/scene$s" ] || samcli prepare synthetic-scene --out "$d" --views 9 --seed "$s" --size 640 480 \
-        --name "scene$s" --textures "$tex" >/dev/null
-  done
-  [ -f "$d/index.npz" ] || samcli prepare megadepth --root "$d" --out "$d/index.npz" --pairs-per-scene 30 \
-      --features-cache "$d/aliked.h5" --features aliked --num-keypoints 512 --long-side 640 >/dev/null
-  samcli prepare depth-pairs --index "$d/index.npz" --features-cache "$d/aliked.h5" --out "$d/$name.h5" >/dev/null
-}
 
 log "photo split"
 split_photos
@@ -56,7 +46,8 @@ log "validation pairs; rendered scenes"
 # --only-val writes only --val-out (--out names the train file it would have made)
 [ -f data/aliked/val.h5 ] || samcli prepare homography "${PHOTOS[@]}" --features aliked --out data/aliked/unused_train.h5 \
     --val-out data/aliked/val.h5 --only-val --num-pairs 300 --val-fraction 0.15 --seed 0 >/dev/null &
-{ scenes data/parallax data/train_photos 100 139 train; scenes data/parallax_val data/val_photos 200 211 val; } &
+{ scene_depth_pairs data/parallax data/train_photos 100 139 aliked index.npz data/parallax/train.h5
+  scene_depth_pairs data/parallax_val data/val_photos 200 211 aliked index.npz data/parallax_val/val.h5; } &
 wait
 log "fresh training pairs"
 [ -f data/aliked/train_draw3.h5 ] || samcli prepare homography "${PHOTOS[@]}" --features aliked \

@@ -18,21 +18,10 @@ PACKAGES="plasma-workspace-wallpapers mate-backgrounds gnome-backgrounds ukui-wa
 dpkg -s $PACKAGES >/dev/null 2>&1 || DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $PACKAGES >/dev/null
 mkdir -p data/split data/so data/rootsift data/rootsift_hard
 log() { echo "[$(date +%H:%M:%S)] $*"; }
+source tools/scene_helpers.sh  # scene_depth_pairs
 pairs() {  # out, then samcli prepare homography's arguments
   local out=$1; shift
   [ -f "$out" ] || samcli prepare homography "$@" --features rootsift --workers 1 >/dev/null
-}
-scenes() {  # folder, textures, first seed, last seed, depth pair file
-  local d=$1 tex=$2 first=$3 last=$4 out=$5 s
-  [ -f "$out" ] && return
-  for s in $(seq "$first" "$last"); do
-    [ -d "$d/scene$s" ] || samcli prepare synthetic-scene --out "$d" --views 9 --seed "$s" --size 640 480 \
-        --name "scene$s" --textures "$tex" >/dev/null
-  done
-  [ -f "$d/index_rootsift.npz" ] || samcli prepare megadepth --root "$d" --out "$d/index_rootsift.npz" \
-      --pairs-per-scene 30 --features-cache "$d/rootsift.h5" --features rootsift --num-keypoints 512 --long-side 640 >/dev/null
-  samcli prepare depth-pairs --index "$d/index_rootsift.npz" --features-cache "$d/rootsift.h5" --features rootsift \
-      --num-keypoints 512 --long-side 640 --out "$out" >/dev/null
 }
 
 log "photo split (180 / 46 photos)"  # the split of tools/make_aliked_data.sh; its 850 / 150 pairs train / validate in the loop
@@ -45,8 +34,8 @@ ln -sf ../split/val_rootsift.h5 data/so/split_val.h5
 
 export OMP_NUM_THREADS=1  # two jobs side by side, one core each
 log "rendered scenes and their depth pairs | homography pairs"
-{ scenes data/parallax data/train_photos 100 139 data/so/parallax_train.h5
-  scenes data/parallax_val data/val_photos 200 211 data/so/parallax_val.h5; } &
+{ scene_depth_pairs data/parallax data/train_photos 100 139 rootsift index_rootsift.npz data/so/parallax_train.h5
+  scene_depth_pairs data/parallax_val data/val_photos 200 211 rootsift index_rootsift.npz data/so/parallax_val.h5; } &
 { pairs data/so/train.h5 --images data/train_photos --out data/so/train.h5 --num-pairs 3000 --seed 5
   # --only-val writes only --val-out (--out names the train file it would have made)
   pairs data/so/val.h5 "${PHOTOS[@]}" --out data/rootsift/unused_train.h5 --val-out data/so/val.h5 --only-val \
