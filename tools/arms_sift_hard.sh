@@ -12,6 +12,11 @@
 #   twins_so twins with SIFT's keypoint sizes and orientations as inputs (model.scale_ori), their new weights at
 #         30 x lr (train.lr_scaling); needs data/so/ (SO=1 reads it: tools/make_sift_data.sh)
 #   twins_so_lr twins_so at lr 1e-4 (60 warm-up steps), its new weights at 10 x lr (1e-3, as twins_so's 9e-4)
+#   twins_so_fresh twins_so with data/so/train.h5 replaced by 3,000 fresh pairs of the same photos (seed 6):
+#         samcli prepare homography --images data/train_photos --features rootsift --out data/so/train_s6.h5 \
+#             --num-pairs 3000 --seed 6 --workers 2                     # 7 minutes
+# SEED (train.seed, default 0) sets the batch order: a round that starts where the last one stopped, on the same
+# data and seed, replays the last round's first batches.
 # They start from INIT (default r3, weights/previous/sam_sift_r3.safetensors, for r4); in-loop validation on the split's 150 held-out pairs.
 #   bash tools/arms_sift_hard.sh                      # both arms (r4: both stopped at step 350, 75 min)
 #   ARMS=hard THREADS=2 bash tools/arms_sift_hard.sh --resume   # one arm on both cores, from its last checkpoint
@@ -29,6 +34,8 @@
 #                                                     # (both stopped at step 350, 78 min; lever adopted, no release)
 #   SO=1 INIT=weights/candidates/sam_sift_scale_ori_350.safetensors R=runs/sift_so_on ARMS="twins_so twins_so_lr" \
 #       STEPS=400 bash tools/arms_sift_hard.sh        # twins_so trained on at two step sizes (data of make_sift_data.sh)
+#   SO=1 SEED=1 INIT=weights/sam_sift.safetensors R=runs/sift_r7_on ARMS="twins_so twins_so_fresh" STEPS=400 \
+#       bash tools/arms_sift_hard.sh                  # r7 trained on, in a new batch order, on its data or fresh pairs
 # Data of the hard arm (6 min on both cores) and the hard validation pairs used to choose between the arms (the
 # held-out photos, seed 2; the hard pairs of Results are seed 1):
 #   samcli prepare homography --images data/train_photos --features rootsift --preset hard \
@@ -50,9 +57,10 @@ if [ -n "${SO:-}" ]; then  # the same pairs with sizes and orientations (tools/m
 fi
 COMMON="--config configs/lightglue_start.yaml --val $VAL --quiet --set train.num_threads=$THREADS \
   --set data.val_pairs=150 --set train.teacher_weight=0 --set train.val_every=50 --set train.keep_every=50 \
-  --set train.checkpoint_every=25 --set train.init_weights=$INIT --set train.lr=3e-5 \
+  --set train.checkpoint_every=25 --set train.init_weights=$INIT --set train.lr=3e-5 --set train.seed=${SEED:-0} \
   --set train.warmup_steps=30 --set train.schedule_steps=$STEPS --set train.max_steps=$STEPS"
 run_arm() {
+  local data=$DATA
   case $1 in
     base) extra="" ;;
     hard) extra="--data data/rootsift_hard/train.h5" ;;
@@ -64,10 +72,13 @@ run_arm() {
       --set train.lr_scaling=[[30,[scale_ori]]]" ;;
     twins_so_lr) extra="--set data.ground_truth_px=[3,3] --set data.ground_truth_ties=descriptor --set model.scale_ori=true \
       --set train.lr=1e-4 --set train.warmup_steps=60 --set train.lr_scaling=[[10,[scale_ori]]]" ;;
-    *) echo "unknown arm $1 (base, hard, tight, twins, twins_lr, twins_so, twins_so_lr)" >&2; exit 2 ;;
+    twins_so_fresh) data=${DATA/data\/so\/train.h5/data\/so\/train_s6.h5}
+      extra="--set data.ground_truth_px=[3,3] --set data.ground_truth_ties=descriptor --set model.scale_ori=true \
+      --set train.lr_scaling=[[30,[scale_ori]]]" ;;
+    *) echo "unknown arm $1 (base, hard, tight, twins, twins_lr, twins_so, twins_so_lr, twins_so_fresh)" >&2; exit 2 ;;
   esac
   # shellcheck disable=SC2086
-  OMP_NUM_THREADS=$THREADS samcli train $COMMON $DATA $extra --out $R/$1 "${@:2}" > $R/$1.log 2>&1
+  OMP_NUM_THREADS=$THREADS samcli train $COMMON $data $extra --out $R/$1 "${@:2}" > $R/$1.log 2>&1
 }
 for arm in $ARMS; do run_arm "$arm" "$@" & done
 wait

@@ -10,7 +10,7 @@ S=${S:?step}
 read -r A B <<< "${ARMS:-tight twins}"
 SS=$(printf %07d "$S")
 DATA="data/split/train_rootsift.h5, data/rootsift/train.h5 (6000), data/parallax/train_rootsift.h5 (985 depth pairs); arms as in tools/arms_sift_hard.sh"
-[ -n "${SO:-}" ] && DATA="data/so/split_train.h5 (850), data/so/train.h5 (3000), data/so/parallax_train.h5 (985 depth pairs), with sizes and orientations (tools/make_sift_data.sh on a fresh machine, tools/make_sift_scale_ori_data.sh before); arms as in tools/arms_sift_hard.sh"
+[ -n "${SO:-}" ] && DATA="data/so/split_train.h5 (850), data/so/train.h5 (3000; arm twins_so_fresh: data/so/train_s6.h5, 3000 fresh pairs), data/so/parallax_train.h5 (985 depth pairs), with sizes and orientations (tools/make_sift_data.sh on a fresh machine, tools/make_sift_scale_ori_data.sh before); arms as in tools/arms_sift_hard.sh"
 common=(--match-threshold 0.2 --threshold-from "r5's (0.2), candidate" --data "$DATA")
 for a in $A $B; do
   python tools/release_weights.py "$R/$a/checkpoint_step$SS.safetensors" --out "$R/$a$S.safetensors" "${common[@]}" \
