@@ -59,6 +59,8 @@ COMMON="--config configs/lightglue_start.yaml --val $VAL --quiet --set train.num
   --set data.val_pairs=150 --set train.teacher_weight=0 --set train.val_every=50 --set train.keep_every=50 \
   --set train.checkpoint_every=25 --set train.init_weights=$INIT --set train.lr=3e-5 --set train.seed=${SEED:-0} \
   --set train.warmup_steps=30 --set train.schedule_steps=$STEPS --set train.max_steps=$STEPS"
+twins_so="--set data.ground_truth_px=[3,3] --set data.ground_truth_ties=descriptor --set model.scale_ori=true \
+  --set train.lr_scaling=[[30,[scale_ori]]]"
 run_arm() {
   local data=$DATA
   case $1 in
@@ -68,13 +70,10 @@ run_arm() {
     twins) extra="--set data.ground_truth_px=[3,3] --set data.ground_truth_ties=descriptor" ;;
     twins_lr) extra="--set data.ground_truth_px=[3,3] --set data.ground_truth_ties=descriptor --set train.lr=1e-4 \
       --set train.warmup_steps=60" ;;
-    twins_so) extra="--set data.ground_truth_px=[3,3] --set data.ground_truth_ties=descriptor --set model.scale_ori=true \
-      --set train.lr_scaling=[[30,[scale_ori]]]" ;;
+    twins_so) extra=$twins_so ;;
     twins_so_lr) extra="--set data.ground_truth_px=[3,3] --set data.ground_truth_ties=descriptor --set model.scale_ori=true \
       --set train.lr=1e-4 --set train.warmup_steps=60 --set train.lr_scaling=[[10,[scale_ori]]]" ;;
-    twins_so_fresh) data=${DATA/data\/so\/train.h5/data\/so\/train_s6.h5}
-      extra="--set data.ground_truth_px=[3,3] --set data.ground_truth_ties=descriptor --set model.scale_ori=true \
-      --set train.lr_scaling=[[30,[scale_ori]]]" ;;
+    twins_so_fresh) extra=$twins_so data=${DATA/data\/so\/train.h5/data\/so\/train_s6.h5} ;;
     *) echo "unknown arm $1 (base, hard, tight, twins, twins_lr, twins_so, twins_so_lr, twins_so_fresh)" >&2; exit 2 ;;
   esac
   # shellcheck disable=SC2086
