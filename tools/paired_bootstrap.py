@@ -1,0 +1,64 @@
+"""Paired bootstrap of the F1 difference between matchers scored on the same homography pairs (README "SAM-RootSIFT:
+r7 trained on"): the pairs are resampled with replacement, the same draw for every report, and F1 is computed as
+`samcli eval homography` computes it (F1 of the mean precision and mean recall over pairs, sam.eval.metrics).
+
+    python tools/paired_bootstrap.py BASE.json OTHER.json [OTHER.json ...] [--draws 4000] [--seed 0]
+
+Prints BASE's F1 and bootstrap standard deviation, then each OTHER's F1 difference to BASE with its 95 % interval.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from sam.eval.metrics import precision_recall
+
+
+def pair_precision_recall(report: Path) -> tuple[np.ndarray, tuple]:
+    """[n_pairs, 2] precision and recall of each pair of an eval homography report, and what identifies its pairs
+    (the pair file and the pair names)."""
+    doc = json.loads(report.read_text())
+    rows = doc["per_pair"]
+    pr = [(precision_recall(p["n_correct"], p["n_pred"], p["n_gt"])[0], p["n_found"] / p["n_gt"] if p["n_gt"] else 1.0)
+          for p in rows]
+    return np.asarray(pr, dtype=float), (doc["data"], [p["pair"] for p in rows])
+
+
+def f1_of_means(pr: np.ndarray) -> np.ndarray:
+    """F1 (percent) of mean precision and mean recall over the second-to-last axis: [..., n, 2] -> [...]."""
+    p, r = pr[..., 0].mean(-1), pr[..., 1].mean(-1)
+    return np.where(p + r > 0, 200 * p * r / np.maximum(p + r, 1e-12), 0.0)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("base", type=Path)
+    ap.add_argument("others", type=Path, nargs="+")
+    ap.add_argument("--draws", type=int, default=4000)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    try:
+        reports = [pair_precision_recall(path) for path in (a.base, *a.others)]
+    except (OSError, ValueError, KeyError, TypeError) as e:  # missing file, not JSON, not a homography report
+        print(f"error: cannot read an eval homography report: {type(e).__name__}: {e}", file=sys.stderr)
+        return 2
+    (base, pairs), others = reports[0], reports[1:]
+    idx = np.random.default_rng(a.seed).integers(0, len(base), (a.draws, len(base)))
+    boot = f1_of_means(base[idx])
+    print(f"{a.base.name}: F1 {f1_of_means(base):.1f}, bootstrap sd {boot.std():.2f} ({len(base)} pairs, {a.draws} draws)")
+    for path, (other, other_pairs) in zip(a.others, others):
+        if other_pairs != pairs:
+            print(f"error: {path} is not scored on the same pairs as {a.base}", file=sys.stderr)
+            return 2
+        diff = f1_of_means(other[idx]) - boot
+        lo, hi = np.percentile(diff, [2.5, 97.5])
+        print(f"{path.name}: {f1_of_means(other) - f1_of_means(base):+.1f} F1, 95 % interval [{lo:+.1f}, {hi:+.1f}]")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
