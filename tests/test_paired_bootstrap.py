@@ -20,12 +20,12 @@ def _report(path: Path, per_pair: list[dict], data="data/so/hard_val.h5") -> Pat
     return path
 
 
-def _pairs(rng, n=60, shift=0):
+def _pairs(rng, n=60):
     out = []
     for i in range(n):
         gt = int(rng.integers(1, 40))
         pred = int(rng.integers(0, 40))
-        correct = min(pred, int(rng.integers(0, gt + 1)) + shift)
+        correct = min(pred, int(rng.integers(0, gt + 1)))
         out.append({"n_pred": max(pred, correct), "n_correct": correct, "n_gt": gt, "n_found": min(correct, gt),
                     "corner_error": None, "pair": f"{i:07d}"})
     return out

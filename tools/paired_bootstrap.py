@@ -15,23 +15,22 @@ from pathlib import Path
 
 import numpy as np
 
-from sam.eval.metrics import precision_recall
+from sam.eval.metrics import f1_score, pair_precision_recall
 
 
-def pair_precision_recall(report: Path) -> tuple[np.ndarray, tuple]:
+def report_precision_recall(report: Path) -> tuple[np.ndarray, tuple]:
     """[n_pairs, 2] precision and recall of each pair of an eval homography report, and what identifies its pairs
     (the pair file and the pair names)."""
     doc = json.loads(report.read_text())
     rows = doc["per_pair"]
-    pr = [(precision_recall(p["n_correct"], p["n_pred"], p["n_gt"])[0], p["n_found"] / p["n_gt"] if p["n_gt"] else 1.0)
-          for p in rows]
+    pr = [pair_precision_recall(p) for p in rows]
     return np.asarray(pr, dtype=float), (doc["data"], [p["pair"] for p in rows])
 
 
 def f1_of_means(pr: np.ndarray) -> np.ndarray:
     """F1 (percent) of mean precision and mean recall over the second-to-last axis: [..., n, 2] -> [...]."""
-    p, r = pr[..., 0].mean(-1), pr[..., 1].mean(-1)
-    return np.where(p + r > 0, 200 * p * r / np.maximum(p + r, 1e-12), 0.0)
+    means = pr.mean(-2).reshape(-1, 2)
+    return np.array([100 * f1_score(p, r) for p, r in means]).reshape(pr.shape[:-2])
 
 
 def main(argv=None) -> int:
@@ -42,7 +41,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
     try:
-        reports = [pair_precision_recall(path) for path in (a.base, *a.others)]
+        reports = [report_precision_recall(path) for path in (a.base, *a.others)]
     except (OSError, ValueError, KeyError, TypeError) as e:  # missing file, not JSON, not a homography report
         print(f"error: cannot read an eval homography report: {type(e).__name__}: {e}", file=sys.stderr)
         return 2

@@ -112,12 +112,19 @@ def gt_match_counts(matches0, gt_matches0) -> dict:
     return {"n_pred": int(counted.sum()), "n_correct": int((counted & (m == gt)).sum()), "n_gt": int((gt >= 0).sum())}
 
 
+def pair_precision_recall(p: dict) -> tuple[float, float]:
+    """Precision and recall of one pair's counts. Pairs counted by `homography_match_counts` (with "n_found") take
+    recall = n_found / n_gt."""
+    precision, recall = precision_recall(p["n_correct"], p["n_pred"], p["n_gt"])
+    if "n_found" in p:
+        recall = p["n_found"] / p["n_gt"] if p["n_gt"] else 1.0
+    return precision, recall
+
+
 def summarize(per_pair: list[dict], auc_thresholds=(1, 3, 5, 10)) -> dict:
-    """Mean precision and recall over pairs, F1 of those means, corner-error AUCs (percent).
-    Pairs counted by `homography_match_counts` (with "n_found") take recall = n_found / n_gt."""
-    pr = [precision_recall(p["n_correct"], p["n_pred"], p["n_gt"]) if "n_found" not in p
-          else (precision_recall(p["n_correct"], p["n_pred"], p["n_gt"])[0], p["n_found"] / p["n_gt"] if p["n_gt"] else 1.0)
-          for p in per_pair]
+    """Mean precision and recall over pairs (`pair_precision_recall`), F1 of those means, corner-error AUCs
+    (percent)."""
+    pr = [pair_precision_recall(p) for p in per_pair]
     precision = float(np.mean([p for p, _ in pr])) if pr else 0.0
     recall = float(np.mean([r for _, r in pr])) if pr else 0.0
     out = {"pairs": len(per_pair), "precision": 100 * precision, "recall": 100 * recall,
