@@ -61,3 +61,18 @@ def test_bootstrap_refuses_other_pairs_and_bad_files(tmp_path):
         assert r.returncode == 2
         assert r.stderr.startswith("error:") and len(r.stderr.strip().splitlines()) == 1, r.stderr
         assert "Traceback" not in r.stderr
+
+
+def test_reports_joined_by_commas_are_pooled(tmp_path):
+    rng = np.random.default_rng(2)
+    first, second = _pairs(rng, 30), _pairs(rng, 50)
+    a1, a2 = _report(tmp_path / "a1.json", first), _report(tmp_path / "a2.json", second, data="data/so/hard_val2.h5")
+    b1 = _report(tmp_path / "b1.json", [dict(p, n_correct=p["n_pred"]) for p in first])
+    r = _run(f"{a1},{a2}", f"{b1},{a2}", a1)
+    assert r.returncode == 2 and "not scored on the same pairs" in r.stderr  # a1 alone is not the pooled pairs
+    r = _run(f"{a1},{a2}", f"{b1},{a2}")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.strip().splitlines()
+    assert f"F1 {summarize(first + second)['f1']:.1f}" in lines[0] and "(80 pairs" in lines[0]
+    pooled_diff = summarize([dict(p, n_correct=p["n_pred"]) for p in first] + second)["f1"] - summarize(first + second)["f1"]
+    assert f"{pooled_diff:+.1f} F1" in lines[1]

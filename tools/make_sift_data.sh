@@ -41,6 +41,7 @@ log "rendered scenes and their depth pairs | homography pairs"
   pairs data/so/val.h5 "${PHOTOS[@]}" --out data/rootsift/unused_train.h5 --val-out data/so/val.h5 --only-val \
       --num-pairs 300 --val-fraction 0.15 --seed 0
   pairs data/so/hard_val.h5 --images data/val_photos --preset hard --out data/so/hard_val.h5 --num-pairs 200 --seed 2
+  pairs data/so/hard_val2.h5 --images data/val_photos --preset hard --out data/so/hard_val2.h5 --num-pairs 600 --seed 4
   pairs data/so/hard.h5 "${PHOTOS[@]}" --out data/rootsift/unused_train.h5 --val-out data/so/hard.h5 --only-val \
       --preset hard --num-pairs 200 --val-fraction 0.15 --seed 1; } &
 wait
