@@ -16,6 +16,9 @@
 #         samcli prepare homography --images data/train_photos --features rootsift --out data/so/train_s6.h5 \
 #             --num-pairs 3000 --seed 6 --workers 2                     # 7 minutes
 #   twins_so_more twins_so with those 3,000 fresh pairs added to data/so/train.h5 (7,835 pairs, a larger data budget)
+#   twins_so_hardp twins_so with 3,000 hard-preset pairs (photometric 1.0) of the training photos added instead:
+#         samcli prepare homography --images data/train_photos --features rootsift --preset hard \
+#             --out data/so/train_hard.h5 --num-pairs 3000 --seed 7 --workers 2         # 7 minutes
 # SEED (train.seed, default 0) sets the batch order: a round that starts where the last one stopped, on the same
 # data and seed, replays the last round's first batches.
 # They start from INIT (default r3, weights/previous/sam_sift_r3.safetensors, for r4); in-loop validation on the split's 150 held-out pairs.
@@ -39,6 +42,7 @@
 #       bash tools/arms_sift_hard.sh                  # r7 trained on, in a new batch order, on its data or fresh pairs
 #   SO=1 SEED=2 THREADS=2 INIT=weights/sam_sift.safetensors R=runs/sift_r7_more ARMS=twins_so_more STEPS=450 \
 #       bash tools/arms_sift_hard.sh                  # r7 trained on over 7,835 pairs, both cores
+#   (the same with ARMS=twins_so_hardp, R=runs/sift_r7_hardp: its equal-time rival, hard-preset pairs added instead)
 # Data of the hard arm (6 min on both cores) and the hard validation pairs used to choose between the arms (the
 # held-out photos, seed 2; the hard pairs of Results are seed 1):
 #   samcli prepare homography --images data/train_photos --features rootsift --preset hard \
@@ -78,7 +82,8 @@ run_arm() {
       --set train.lr=1e-4 --set train.warmup_steps=60 --set train.lr_scaling=[[10,[scale_ori]]]" ;;
     twins_so_fresh) extra=$twins_so data=${DATA/data\/so\/train.h5/data\/so\/train_s6.h5} ;;
     twins_so_more) extra="$twins_so --data data/so/train_s6.h5" ;;
-    *) echo "unknown arm $1 (base, hard, tight, twins, twins_lr, twins_so, twins_so_lr, twins_so_fresh, twins_so_more)" >&2; exit 2 ;;
+    twins_so_hardp) extra="$twins_so --data data/so/train_hard.h5" ;;
+    *) echo "unknown arm $1 (base, hard, tight, twins, twins_lr, twins_so, twins_so_lr, twins_so_fresh, twins_so_more, twins_so_hardp)" >&2; exit 2 ;;
   esac
   # shellcheck disable=SC2086
   OMP_NUM_THREADS=$THREADS samcli train $COMMON $data $extra --out $R/$1 "${@:2}" > $R/$1.log 2>&1
