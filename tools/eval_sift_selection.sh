@@ -37,8 +37,8 @@ for arg in "$@"; do
     names+=("${arg%%=*}_t$t")
   done
 done
-python - "$R" "${names[@]}" <<'PY'
-import json, sys
+HARD_VAL2=$HARD_VAL2 python - "$R" "${names[@]}" <<'PY'
+import json, os, sys
 from pathlib import Path
 
 from sam.eval.metrics import summarize
@@ -46,19 +46,20 @@ from sam.eval.metrics import summarize
 R = Path(sys.argv[1])
 def report(name):
     return json.loads((R / name).read_text())
-pooled = (R / f"hard_val2_{sys.argv[2]}.json").exists()  # SO=1: the 600 more hard validation pairs
+pooled = bool(os.environ["HARD_VAL2"])  # SO=1: the 600 more hard validation pairs, scored above
 print("| candidate | val F1 / AUC@10 px | hard val F1 / AUC@10 px |" + (" hard val 2 F1 | hard val 800 F1 |" if pooled else "")
       + " depth pose AUC@10, GT F1 |")
 print("|---|---|---|" + ("---|---|" if pooled else "") + "---|")
 for n in sys.argv[2:]:
-    v, h = report(f"val_{n}.json")["summary"], report(f"hard_val_{n}.json")["summary"]
+    hard = report(f"hard_val_{n}.json")
+    v, h = report(f"val_{n}.json")["summary"], hard["summary"]
     d = [report(f"depth{o}_{n}.json")["summary"] for o in ("", "_sw")]
     pose = sum(x["auc"]["10"] for x in d) / 2
     f1 = sum(x["gt_f1"] for x in d) / 2
     row = f"| {n} | {v['f1']:.1f} / {v['auc@10px']:.1f} | {h['f1']:.1f} / {h['auc@10px']:.1f} |"
     if pooled:
         h2 = report(f"hard_val2_{n}.json")
-        both = summarize(report(f"hard_val_{n}.json")["per_pair"] + h2["per_pair"])
+        both = summarize(hard["per_pair"] + h2["per_pair"])
         row += f" {h2['summary']['f1']:.1f} | {both['f1']:.1f} |"
     print(f"{row} {pose:.1f}, {f1:.1f} |")
 PY
