@@ -19,6 +19,10 @@
 #   twins_so_hardp twins_so with 3,000 hard-preset pairs (photometric 1.0) of the training photos added instead:
 #         samcli prepare homography --images data/train_photos --features rootsift --preset hard \
 #             --out data/so/train_hard.h5 --num-pairs 3000 --seed 7 --workers 2         # 7 minutes
+#   twins_so_sparse twins_so_more with keypoint subsets of 40-100 % instead of 70-100 % (data.augment.keep_keypoints):
+#         the held-out photos' pairs have 276-298 real keypoints per image and 47-54 GT matches, the training
+#         photos' 380 and 92 (tools/keypoint_counts.py); kept fractions f0, f1 ~ U(0.4, 1) leave 0.7 x 380 = 266
+#         keypoints and E[f0 f1] = 0.49 x 92 = 45 GT matches (70-100 %: 323 and 66)
 # SEED (train.seed, default 0) sets the batch order: a round that starts where the last one stopped, on the same
 # data and seed, replays the last round's first batches.
 # They start from INIT (default r3, weights/previous/sam_sift_r3.safetensors, for r4); in-loop validation on the split's 150 held-out pairs.
@@ -42,7 +46,8 @@
 #       bash tools/arms_sift_hard.sh                  # r7 trained on, in a new batch order, on its data or fresh pairs
 #   SO=1 SEED=2 THREADS=2 INIT=weights/sam_sift.safetensors R=runs/sift_r7_more ARMS=twins_so_more STEPS=450 \
 #       bash tools/arms_sift_hard.sh                  # r7 trained on over 7,835 pairs, both cores
-#   (the same with ARMS=twins_so_hardp, R=runs/sift_r7_hardp: its equal-time rival, hard-preset pairs added instead)
+#   (the same with ARMS=twins_so_hardp, R=runs/sift_r7_hardp: its equal-time rival, hard-preset pairs added instead;
+#   and with ARMS=twins_so_sparse, R=runs/sift_r7_sparse: sparser keypoint subsets)
 # Data of the hard arm (6 min on both cores) and the hard validation pairs used to choose between the arms (the
 # held-out photos, seed 2; the hard pairs of Results are seed 1):
 #   samcli prepare homography --images data/train_photos --features rootsift --preset hard \
@@ -83,7 +88,8 @@ run_arm() {
     twins_so_fresh) extra=$twins_so data=${DATA/data\/so\/train.h5/data\/so\/train_s6.h5} ;;
     twins_so_more) extra="$twins_so --data data/so/train_s6.h5" ;;
     twins_so_hardp) extra="$twins_so --data data/so/train_hard.h5" ;;
-    *) echo "unknown arm $1 (base, hard, tight, twins, twins_lr, twins_so, twins_so_lr, twins_so_fresh, twins_so_more, twins_so_hardp)" >&2; exit 2 ;;
+    twins_so_sparse) extra="$twins_so --data data/so/train_s6.h5 --set data.augment.keep_keypoints=[0.4,1.0]" ;;
+    *) echo "unknown arm $1 (base, hard, tight, twins, twins_lr, twins_so, twins_so_lr, twins_so_fresh, twins_so_more, twins_so_hardp, twins_so_sparse)" >&2; exit 2 ;;
   esac
   # shellcheck disable=SC2086
   OMP_NUM_THREADS=$THREADS samcli train $COMMON $data $extra --out $R/$1 "${@:2}" > $R/$1.log 2>&1
