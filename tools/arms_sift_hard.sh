@@ -73,6 +73,7 @@ COMMON="--config configs/lightglue_start.yaml --val $VAL --quiet --set train.num
   --set train.warmup_steps=30 --set train.schedule_steps=$STEPS --set train.max_steps=$STEPS"
 twins_so="--set data.ground_truth_px=[3,3] --set data.ground_truth_ties=descriptor --set model.scale_ori=true \
   --set train.lr_scaling=[[30,[scale_ori]]]"
+twins_so_more="$twins_so --data data/so/train_s6.h5"
 run_arm() {
   local data=$DATA
   case $1 in
@@ -86,9 +87,9 @@ run_arm() {
     twins_so_lr) extra="--set data.ground_truth_px=[3,3] --set data.ground_truth_ties=descriptor --set model.scale_ori=true \
       --set train.lr=1e-4 --set train.warmup_steps=60 --set train.lr_scaling=[[10,[scale_ori]]]" ;;
     twins_so_fresh) extra=$twins_so data=${DATA/data\/so\/train.h5/data\/so\/train_s6.h5} ;;
-    twins_so_more) extra="$twins_so --data data/so/train_s6.h5" ;;
+    twins_so_more) extra=$twins_so_more ;;
     twins_so_hardp) extra="$twins_so --data data/so/train_hard.h5" ;;
-    twins_so_sparse) extra="$twins_so --data data/so/train_s6.h5 --set data.augment.keep_keypoints=[0.4,1.0]" ;;
+    twins_so_sparse) extra="$twins_so_more --set data.augment.keep_keypoints=[0.4,1.0]" ;;
     *) echo "unknown arm $1 (base, hard, tight, twins, twins_lr, twins_so, twins_so_lr, twins_so_fresh, twins_so_more, twins_so_hardp, twins_so_sparse)" >&2; exit 2 ;;
   esac
   # shellcheck disable=SC2086

@@ -16,24 +16,26 @@ import json
 import sys
 
 import numpy as np
+import torch
 
-from sam.data.pairs import open_pairs
+from sam.data.pairs import ignore_padding, open_pairs
 from sam.eval.metrics import pair_precision_recall
 
 GT_BINS = (0, 1, 5, 10, 20, 40, 80, 10**9)
 
 
 def file_counts(path, max_pairs: int | None = None) -> dict:
-    """Real keypoints per image (score > 0) and GT matches between real keypoints per pair of one pair file."""
+    """Real keypoints per image (score > 0) and GT matches per pair of one pair file, those the metrics count
+    (`ignore_padding`: neither end a padding point)."""
     kpts, gt = [], []
     with open_pairs(path) as f:
         keys = sorted(f["pairs"])[:max_pairs]
         for key in keys:
             g = f["pairs"][key]
-            s0, s1, gm = g["scores0"][()], g["scores1"][()], g["gt_matches0"][()]
+            s0, s1 = (torch.from_numpy(g[f"scores{i}"][()]) for i in (0, 1))
             kpts += [int((s0 > 0).sum()), int((s1 > 0).sum())]
-            partner_real = s1[np.clip(gm, 0, None)] > 0
-            gt.append(int(((gm >= 0) & (s0 > 0) & partner_real).sum()))
+            gt0 = ignore_padding(torch.from_numpy(g["gt_matches0"][()])[None], s0[None], s1[None])
+            gt.append(int((gt0 >= 0).sum()))
     kpts, gt = np.array(kpts), np.array(gt)
     return {"pairs": len(gt), "keypoints_mean": float(kpts.mean()), "keypoints_p10": float(np.percentile(kpts, 10)),
             "gt_mean": float(gt.mean()), "pairs_below_10_gt": float((gt < 10).mean())}
