@@ -1,4 +1,5 @@
-"""SAM in the browser: `python app.py [--host 127.0.0.1] [--port 7860] [--weights W]`.
+"""SAM in the browser: `python app.py [--host 127.0.0.1] [--port 7860] [--weights W]` in a checkout, or
+`samcli app` wherever the package is installed (both call sam.webapp.serve).
 
 A thin Gradio front end over the library (sam.matching.Matcher, sam.viz); the page and its handler live
 in sam/webapp.py. The match is also an API endpoint:
@@ -8,13 +9,15 @@ Works offline: analytics off, fonts served by the app, no share link.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import sys
 from pathlib import Path
 
 os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # before gradio is imported
 
-DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "sam_aliked.safetensors"  # = sam.io.weights.DEFAULT_WEIGHTS
+# = sam.io.weights.DEFAULT_WEIGHTS, found without importing sam (torch): a missing file fails in a moment
+DEFAULT_WEIGHTS = Path(importlib.util.find_spec("sam").origin).parent / "weights" / "sam_aliked.safetensors"
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -32,10 +35,9 @@ def main(argv=None) -> None:
         if not args.weights.is_file():  # checked before the heavy imports: fails in a moment
             hint = " (not trained/shipped yet? pass --weights PATH)" if args.weights == DEFAULT_WEIGHTS else ""
             raise FileNotFoundError(f"weights not found: {args.weights}{hint}")
-        from sam.webapp import DEFAULT_MAX_KEYPOINTS, build_demo, get_matcher, launch
+        from sam.webapp import serve
 
-        get_matcher(args.weights, DEFAULT_MAX_KEYPOINTS)  # load once now: bad weights fail here, not on the first click
-        launch(build_demo(args.weights), args.host, args.port)
+        serve(args.weights, args.host, args.port)
     except (FileNotFoundError, ValueError, OSError) as e:
         print(f"error: {str(e).splitlines()[0] if str(e) else e.__class__.__name__}", file=sys.stderr)
         sys.exit(1)

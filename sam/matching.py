@@ -14,7 +14,7 @@ from .defaults import DEFAULT_MAX_KEYPOINTS
 from .features import Features, build_extractor, to_gray
 from .features.base import pair_input, require_descriptor_dim
 from .io.images import decode_image, resize_long_side
-from .io.weights import DEFAULT_WEIGHTS
+from .io.weights import weights_path
 from .model import load_sam
 from .robust import find_fundamental, find_homography
 from .model.matcher import filter_matches
@@ -119,7 +119,7 @@ class Matcher:
         self.model = self.peer = None
         self.weights_meta: dict = {}  # of SAM weights: "features", "step", "recipe", ...
         if matcher == "sam":
-            self.weights = Path(weights) if weights else DEFAULT_WEIGHTS
+            self.weights = weights_path(weights)
             self.model, self.weights_meta = load_sam(self.weights, device, match_threshold=threshold,
                                                      sinkhorn_iterations=sinkhorn_iterations, inference_dtype=dtype)
             trained_on = self.weights_meta["features"]

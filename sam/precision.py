@@ -4,11 +4,14 @@ losses always run in float32; float32 is the reference everywhere."""
 from __future__ import annotations
 
 import functools
+import os
 from pathlib import Path
 
 import torch
 
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
+# What 'auto' resolves to when set (e.g. float32): the reference path on any machine, as CI runs it on bf16 machines
+AUTO_DTYPE_ENV = "SAM_AUTO_DTYPE"
 
 
 @functools.lru_cache(maxsize=None)
@@ -28,9 +31,14 @@ def cpu_has_fast_bf16() -> bool:
 
 def autocast_dtype(setting: str | bool, device_type: str) -> torch.dtype:
     """The network's dtype for `setting` ('auto' | 'float32' | 'bfloat16' | 'float16', or a bool for bf16 on/off)
-    on a device of type `device_type` ('cpu' | 'cuda' | ...). 'auto': bfloat16 where it is fast, else float32."""
+    on a device of type `device_type` ('cpu' | 'cuda' | ...). 'auto': bfloat16 where it is fast, else float32, unless
+    $SAM_AUTO_DTYPE names a dtype."""
     if isinstance(setting, bool):
         setting = "bfloat16" if setting else "float32"
+    if setting == "auto" and os.environ.get(AUTO_DTYPE_ENV):
+        setting = os.environ[AUTO_DTYPE_ENV]
+        if setting not in DTYPES:
+            raise ValueError(f"${AUTO_DTYPE_ENV} must be one of {', '.join(DTYPES)}, not {setting!r}")
     if setting == "auto":
         if device_type == "cuda":
             fast = torch.cuda.is_available() and torch.cuda.is_bf16_supported()

@@ -7,6 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .defaults import DRAWN_MATCHES
 from .matching import MatchResult
 
 GROUP_COLORS = [(255, 200, 0), (60, 120, 255), (80, 220, 80), (200, 80, 220)]  # BGR: overlap cyan-ish, other orange
@@ -51,14 +52,21 @@ def _banner(canvas, text):
     return np.concatenate([bar, canvas], 0)
 
 
-def draw_matches(img0, img1, result: MatchResult, height: int = 480, max_lines: int = 2000) -> np.ndarray:
-    """BGR picture: match lines, inliers coloured by confidence, RANSAC outliers in red."""
+def drawn_matches(scores: np.ndarray, max_lines: int | None = DRAWN_MATCHES) -> np.ndarray:
+    """Rows of a result's `pairs` to draw: the `max_lines` most confident (scores [n_matches]), all for None."""
+    order = np.argsort(-scores, kind="stable")
+    return order if max_lines is None else order[:max_lines]
+
+
+def draw_matches(img0, img1, result: MatchResult, height: int = 480, max_lines: int | None = DRAWN_MATCHES) -> np.ndarray:
+    """BGR picture: the `max_lines` most confident match lines (None: all), inliers coloured by confidence, RANSAC
+    outliers in red; the banner counts every match."""
     canvas, ((_, x0), (_, x1)) = _side_by_side(img0, img1, height)
     s0, s1 = _keypoint_scales(result, height)
     pairs = result.pairs
     scores = result.matching_scores0[pairs[:, 0]] if len(pairs) else np.zeros(0)
     inl = result.inliers if result.inliers is not None and len(result.inliers) == len(pairs) else np.ones(len(pairs), bool)
-    order = np.argsort(scores)[-max_lines:]
+    order = drawn_matches(scores, max_lines)
     for k in sorted(order, key=lambda k: inl[k]):  # inliers drawn on top
         p = result.keypoints0[pairs[k, 0]] * s0 + (x0, 0)
         q = result.keypoints1[pairs[k, 1]] * s1 + (x1, 0)
@@ -71,6 +79,8 @@ def draw_matches(img0, img1, result: MatchResult, height: int = 480, max_lines: 
     text = f"SAM  {len(result.keypoints0)}/{len(result.keypoints1)} keypoints  {len(pairs)} matches"
     if n_in is not None:
         text += f"  {n_in} {result.ransac} inliers (coloured by confidence)  {len(pairs) - n_in} outliers (red)"
+    if len(order) < len(pairs):
+        text += f"  ({len(order)} most confident drawn)"
     return _banner(canvas, text)
 
 
@@ -87,9 +97,10 @@ def draw_groups(img0, img1, result: MatchResult, height: int = 480) -> np.ndarra
     return _banner(dim, f"groups  cyan: overlap ({n0[0]} | {n1[0]})   orange: non-overlap ({n0[1]} | {n1[1]})")
 
 
-def draw_result(img0, img1, result: MatchResult, groups: bool = True, height: int = 480) -> np.ndarray:
-    """Matches on top, groups below (same width)."""
-    top = draw_matches(img0, img1, result, height)
+def draw_result(img0, img1, result: MatchResult, groups: bool = True, height: int = 480,
+                max_lines: int | None = DRAWN_MATCHES) -> np.ndarray:
+    """Matches on top (`max_lines` of them, None: all), groups below (same width)."""
+    top = draw_matches(img0, img1, result, height, max_lines)
     if not groups:
         return top
     bottom = draw_groups(img0, img1, result, height)

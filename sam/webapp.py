@@ -24,7 +24,7 @@ import PIL.Image
 
 from .defaults import DEFAULT_MAX_KEYPOINTS
 from .io.images import ImageError, decode_image
-from .io.weights import DEFAULT_WEIGHTS
+from .io.weights import DEFAULT_WEIGHTS, weights_path
 from .matching import MAX_IMAGE_SIDE, Matcher
 from .model import default_conf
 from .viz import draw_groups, draw_matches
@@ -65,7 +65,7 @@ _OUT_DIR: Path | None = None
 
 def get_matcher(weights, max_keypoints: int, matcher: str = "sam", features: str | None = None) -> Matcher:
     """One Matcher per (weights, max_keypoints, matcher, features), loaded on first use and kept."""
-    key = (str(Path(weights).resolve()) if matcher == "sam" else None, int(max_keypoints), matcher, features)
+    key = (str(weights_path(weights).resolve()) if matcher == "sam" else None, int(max_keypoints), matcher, features)
     with _MATCHERS_LOCK:
         if key not in _MATCHERS:
             _MATCHERS[key] = Matcher(key[0], key[1], matcher=matcher, features=features)
@@ -273,3 +273,9 @@ def launch(demo: gr.Blocks, host: str = "127.0.0.1", port: int | None = None, **
     return demo.launch(server_name=host, server_port=port, theme=gr.themes.Soft(primary_hue="teal"), css=CSS,
                        share=False, ssr_mode=False, show_error=True, max_file_size="100mb",
                        footer_links=["api"], **kwargs)
+
+
+def serve(weights=None, host: str = "127.0.0.1", port: int | None = None):
+    """Load the matcher once (bad weights fail here, not on the first click), then serve the page until stopped."""
+    get_matcher(weights or DEFAULT_WEIGHTS, DEFAULT_MAX_KEYPOINTS)
+    return launch(build_demo(weights), host, port)

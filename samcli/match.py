@@ -6,7 +6,7 @@ from typing import Optional
 
 import typer
 
-from sam.defaults import DEFAULT_MAX_KEYPOINTS
+from sam.defaults import DEFAULT_MAX_KEYPOINTS, DRAWN_MATCHES
 
 from .common import RESIZE_HELP, console, err_console, user_errors
 
@@ -16,7 +16,7 @@ def match(
     image0: Path = typer.Argument(..., help="First image."),
     image1: Path = typer.Argument(..., help="Second image."),
     out: Optional[Path] = typer.Option(None, "--out", help="Picture of the matches (PNG/JPG)."),
-    weights: Optional[Path] = typer.Option(None, "--weights", help="SAM safetensors (default: the shipped SAM-ALIKED, weights/sam_aliked.safetensors)."),
+    weights: Optional[Path] = typer.Option(None, "--weights", help="SAM weights: a .safetensors file or a shipped model's name, sam_aliked (the default) or sam_sift."),
     max_keypoints: int = typer.Option(DEFAULT_MAX_KEYPOINTS, "--max-keypoints", min=1),
     threshold: Optional[float] = typer.Option(None, "--threshold", min=0.0, max=1.0, help="Match threshold θ."),
     resize: Optional[int] = typer.Option(None, "--resize", min=0, help=RESIZE_HELP),
@@ -24,6 +24,7 @@ def match(
     ransac_threshold: Optional[float] = typer.Option(None, "--ransac-threshold", min=0.0),
     save: Optional[Path] = typer.Option(None, "--save", help="Write matches to .npz, .json or .h5."),
     groups: bool = typer.Option(True, "--groups/--no-groups", help="Add the group view below the matches."),
+    draw_all: bool = typer.Option(False, "--draw-all", help=f"Draw every match, not only the {DRAWN_MATCHES} most confident (statistics and --save keep all)."),
     superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights"),
     matcher_name: str = typer.Option("sam", "--matcher", help="sam | lightglue | lightglue-full | xfeat-lighterglue | nn | nn-mutual | nn-ratio"),
     features: Optional[str] = typer.Option(None, "--features", help="rootsift | sift | aliked | xfeat | superpoint (default: what the matcher was trained on)."),
@@ -59,7 +60,8 @@ def match(
         table.add_row(f"time {stage}", f"{ms:.0f} ms")
     console.print(table)
     if out:
-        save_image(out, draw_result(img0, img1, result, groups=groups and matcher.model is not None))
+        save_image(out, draw_result(img0, img1, result, groups=groups and matcher.model is not None,
+                                    max_lines=None if draw_all else DRAWN_MATCHES))
         console.print(f"picture -> {out}")
     if save:
         result.save(save)

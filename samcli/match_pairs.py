@@ -17,7 +17,7 @@ def match_pairs(
     image_dir: Path = typer.Option(..., "--image-dir", help="Folder the image names are relative to."),
     features: Path = typer.Option(..., "--features", help="hloc features.h5 (reused and extended if it exists)."),
     matches: Path = typer.Option(..., "--matches", help="hloc matches.h5 (pairs already there are skipped)."),
-    weights: Optional[Path] = typer.Option(None, "--weights", help="SAM safetensors (default: the shipped SAM-ALIKED, weights/sam_aliked.safetensors)."),
+    weights: Optional[Path] = typer.Option(None, "--weights", help="SAM weights: a .safetensors file or a shipped model's name, sam_aliked (the default) or sam_sift."),
     max_keypoints: int = typer.Option(DEFAULT_MAX_KEYPOINTS, "--max-keypoints", min=1),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", min=1,
                                              help="Pairs per model call, padded with masks (default: 1 on CPU, 8 on CUDA)."),

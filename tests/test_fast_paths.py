@@ -279,6 +279,7 @@ def test_training_fast_paths_give_the_reference_gradients(pair_factory, alpha, r
 def test_auto_dtype_resolves_by_hardware(monkeypatch):
     from sam import precision
 
+    monkeypatch.delenv(precision.AUTO_DTYPE_ENV, raising=False)
     monkeypatch.setattr(precision, "cpu_has_fast_bf16", lambda: True)
     assert precision.autocast_dtype("auto", "cpu") == torch.bfloat16
     monkeypatch.setattr(precision, "cpu_has_fast_bf16", lambda: False)
@@ -287,6 +288,20 @@ def test_auto_dtype_resolves_by_hardware(monkeypatch):
     assert precision.autocast_dtype(True, "cpu") == torch.bfloat16
     with pytest.raises(ValueError):
         precision.autocast_dtype("int8", "cpu")
+
+
+def test_auto_dtype_follows_the_environment_override(monkeypatch):
+    """$SAM_AUTO_DTYPE=float32 runs the reference path on a bf16 machine (CI reruns the shipped-weights tests so);
+    an explicit dtype is never overridden, and a wrong value is a clear error."""
+    from sam import precision
+
+    monkeypatch.setattr(precision, "cpu_has_fast_bf16", lambda: True)
+    monkeypatch.setenv(precision.AUTO_DTYPE_ENV, "float32")
+    assert precision.autocast_dtype("auto", "cpu") == torch.float32
+    assert precision.autocast_dtype("bfloat16", "cpu") == torch.bfloat16
+    monkeypatch.setenv(precision.AUTO_DTYPE_ENV, "fp8")
+    with pytest.raises(ValueError, match="SAM_AUTO_DTYPE must be one of"):
+        precision.autocast_dtype("auto", "cpu")
 
 
 def test_shared_exp_limit_follows_the_l2_cache(tmp_path):

@@ -114,7 +114,7 @@ def build_matcher(name: str, weights=None, device: str = "cpu", match_threshold:
     no weights. lightglue (adaptive, as shipped) / lightglue-full (every layer, no pruning) on ALIKED,
     xfeat-lighterglue on XFeat: the pretrained weights of the registry wheels (`match_threshold` sets
     their filter threshold)."""
-    from ..io.weights import DEFAULT_WEIGHTS, file_sha256
+    from ..io.weights import file_sha256, weights_path
     from ..model import load_sam
 
     if name not in MATCHER_NAMES:
@@ -140,10 +140,7 @@ def build_matcher(name: str, weights=None, device: str = "cpu", match_threshold:
     if name == "sam-nogroup" and weights is None:
         raise ValueError("matcher 'sam-nogroup' needs --weights: a model trained with model.group_score=false "
                          "(e.g. the ablation's no_group_score/model.safetensors)")
-    path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
-    if not path.is_file():
-        hint = "" if weights is not None else " (the shipped weights are missing: pass --weights W)"
-        raise FileNotFoundError(f"weights not found: {path}{hint}")
+    path = weights_path(weights)
     model, meta = load_sam(path, device, match_threshold=match_threshold, sinkhorn_iterations=sinkhorn_iterations)
     group_score = bool(model.conf["group_score"])
     if name == "sam-nogroup" and group_score:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from importlib import resources
 from pathlib import Path
 
 import torch
@@ -12,10 +13,34 @@ import torch
 from .atomic import atomic_output
 
 FORMAT = "sam-matcher"
-WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "weights"
-ALIKED_WEIGHTS = WEIGHTS_DIR / "sam_aliked.safetensors"  # SAM on ALIKED: the default (README, Results)
-SIFT_WEIGHTS = WEIGHTS_DIR / "sam_sift.safetensors"      # SAM on RootSIFT: no learned extractor needed
+# The shipped weights are package data (sam/weights/, each with its model card): an installed wheel finds them
+# wherever it lives, and a checkout finds the same files, so nothing depends on the working folder.
+SHIPPED_DIR = Path(str(resources.files("sam") / "weights"))
+SHIPPED = {  # name -> what it is (samcli --weights NAME)
+    "sam_aliked": "SAM on ALIKED-n16 keypoints, release r9 (the default)",
+    "sam_sift": "SAM on OpenCV RootSIFT, release r7 (no learned extractor)",
+}
+ALIKED_WEIGHTS = SHIPPED_DIR / "sam_aliked.safetensors"
+SIFT_WEIGHTS = SHIPPED_DIR / "sam_sift.safetensors"
 DEFAULT_WEIGHTS = ALIKED_WEIGHTS
+
+
+def weights_path(weights=None) -> Path:
+    """The file behind a --weights value: None -> the default; an existing file -> itself; a shipped model's name
+    (`sam_sift`) -> its file in the package. FileNotFoundError, in one line, naming the shipped models otherwise."""
+    if weights is None or str(weights) == "":
+        return DEFAULT_WEIGHTS
+    path = Path(weights)
+    if path.is_file():
+        return path
+    name = path.name[: -len(".safetensors")] if path.name.endswith(".safetensors") else path.name
+    if path.parent == Path(".") and name in SHIPPED:
+        return SHIPPED_DIR / f"{name}.safetensors"
+    raise FileNotFoundError(f"weights not found: {weights} (a .safetensors file, or a shipped model: "
+                            f"{', '.join(SHIPPED)})")
+
+
+STORAGE_DTYPES = {"float32": torch.float32, "float16": torch.float16}
 
 
 def file_sha256(path) -> str:
@@ -27,14 +52,33 @@ def file_sha256(path) -> str:
     return h.hexdigest()
 
 
-def save_weights(model, path, extra: dict | None = None) -> None:
+def save_weights(model, path, extra: dict | None = None, storage: str = "float32") -> None:
+    """`model`'s state and config as a SAM safetensors file. storage "float16" halves the file (the shipped
+    weights: their matches equal float32's on graf and all but a few in 10^4 on validation, docs/training.md);
+    loading always gives float32 parameters."""
     from safetensors.torch import save_file
 
-    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    if storage not in STORAGE_DTYPES:
+        raise ValueError(f"unknown storage '{storage}': one of {', '.join(STORAGE_DTYPES)}")
+    dtype = STORAGE_DTYPES[storage]
+    state = {k: (v.to(dtype) if v.is_floating_point() else v).detach().cpu().contiguous()
+             for k, v in model.state_dict().items()}
     meta = {"format": FORMAT, "config": json.dumps(model.conf)}
     meta.update({k: json.dumps(v) for k, v in (extra or {}).items()})
     with atomic_output(path) as tmp:
         save_file(state, str(tmp), metadata=meta)
+
+
+def convert_storage(src, dst, storage: str = "float16") -> None:
+    """Rewrite a SAM safetensors file with its floating tensors stored as `storage`, metadata kept (how the
+    shipped files were made from their float32 releases, docs/training.md)."""
+    from safetensors.torch import save_file
+
+    state, meta = read_weights(src)
+    dtype = STORAGE_DTYPES[storage]
+    state = {k: (v.to(dtype) if v.is_floating_point() else v).contiguous() for k, v in state.items()}
+    with atomic_output(dst) as tmp:
+        save_file(state, str(tmp), metadata={**meta, "storage": json.dumps(storage)})
 
 
 def read_safetensors(path) -> tuple[dict, dict]:

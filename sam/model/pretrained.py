@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import json
 
-from ..io.weights import DEFAULT_WEIGHTS, read_weights, state_mismatch
+from ..io.weights import read_weights, state_mismatch, weights_path
 from .matcher import SAM
 
 
@@ -19,10 +19,10 @@ def decode_meta(meta: dict) -> dict:
 
 
 def load_sam(path=None, device="cpu", **overrides) -> tuple[SAM, dict]:
-    """(SAM in eval mode, decoded metadata: "features", "step", "recipe", ...) from a safetensors file (default:
-    sam.io.weights.DEFAULT_WEIGHTS, the shipped SAM-ALIKED). `overrides` change inference-only keys such as match_threshold or
+    """(SAM in eval mode, decoded metadata: "features", "step", "recipe", ...) from a safetensors file or a shipped
+    model's name (default: sam.io.weights.DEFAULT_WEIGHTS, the shipped SAM-ALIKED). `overrides` change inference-only keys such as match_threshold or
     sinkhorn_iterations. ValueError in one line for a file that holds no usable SAM."""
-    path = path or DEFAULT_WEIGHTS
+    path = weights_path(path)
     state, meta = read_weights(path)
     try:
         conf = json.loads(meta["config"])

@@ -1,0 +1,4 @@
+"""`python -m samcli`: the same command line as `samcli`."""
+from .main import main
+
+main()
