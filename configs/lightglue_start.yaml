@@ -1,6 +1,6 @@
 # SAM on ALIKED started from pretrained LightGlue-ALIKED's transformer (README "A LightGlue start"): LightGlue's
 # layer (model.layer_type sequential), its sizes (C=256, 9 layers, 4 heads, rotary), the weights written by
-#   python tools/lightglue_start.py --dustbin D --out runs/lgstart/init.safetensors
+#   samcli lightglue-start --dustbin D --out runs/lgstart/init.safetensors
 # (D calibrated on training pairs at step 0). A fine-tune: a small step size keeps the start (DESIGN.md "A teacher"),
 # the teacher is the same LightGlue, the image order is augmented (the model is symmetric, so swapping only checks it).
 model:

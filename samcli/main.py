@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import typer
 
-from . import ablation, bench, match, match_pairs, prepare, train
+from . import ablation, bench, match, match_pairs, prepare, release, train
 from . import eval as eval_cli
-from . import eval_pose
+from . import eval_compare, eval_pose
 
 app = typer.Typer(help="SAM: scene-aware feature matching.", no_args_is_help=True, pretty_exceptions_enable=False)
 app.add_typer(prepare.app, name="prepare")
@@ -13,7 +13,7 @@ app.command("train")(train.train)
 app.command("match")(match.match)
 app.command("match-pairs")(match_pairs.match_pairs)
 
-eval_app = typer.Typer(help="Evaluate matchers: homography, hpatches, pose, efficiency.", no_args_is_help=True)
+eval_app = typer.Typer(help="Evaluate matchers: homography, hpatches, pose, efficiency; compare reports.", no_args_is_help=True)
 app.add_typer(eval_app, name="eval")
 
 
@@ -30,8 +30,11 @@ def _not_built(name: str):
 
 eval_cli.register(eval_app)  # homography, hpatches, efficiency
 eval_app.command("pose")(eval_pose.pose)
+eval_app.command("compare")(eval_compare.compare)
 app.command("ablation")(ablation.ablation)
 app.command("bench")(bench.bench)
+app.command("release")(release.release)
+app.command("lightglue-start")(release.lightglue_start)
 
 
 def main():

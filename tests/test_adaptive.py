@@ -151,23 +151,25 @@ def test_copied_heads_give_lightglues_confidences():
 
 
 def test_release_with_width_confidence_adds_lightglues_heads_and_refuses_other_models(tmp_path):
-    import subprocess
-    import sys
+    """`samcli release --width-confidence` on a LightGlue start (`samcli lightglue-start`): LightGlue-ALIKED's heads
+    copied, every other tensor kept; on weights whose transformer is not LightGlue's one line and no file."""
     from pathlib import Path
+
+    from typer.testing import CliRunner
 
     from sam.model import load_sam
     from sam.peers import load_lightglue
+    from samcli.main import app
 
     root = Path(__file__).resolve().parents[1]
-    tool, start = root / "tools" / "release_weights.py", tmp_path / "start.safetensors"
-    r = subprocess.run([sys.executable, str(root / "tools" / "lightglue_start.py"), "--dustbin", "7", "--out", str(start)],
-                       capture_output=True, text=True, cwd=root)
-    assert r.returncode == 0, r.stderr
-    release = ["--match-threshold", "0.2", "--threshold-from", "test", "--recipe", "test", "--data", "test"]
+    start = tmp_path / "start.safetensors"
+    r = CliRunner().invoke(app, ["lightglue-start", "--dustbin", "7", "--out", str(start)])
+    assert r.exit_code == 0, r.output
+    release = ["--theta", "0.2", "--threshold-from", "test", "--recipe", "test", "--data", "test"]
     out = tmp_path / "adaptive.safetensors"
-    r = subprocess.run([sys.executable, str(tool), str(start), "--out", str(out), "--width-confidence", "0.99",
-                        "--depth-confidence", "0.9", *release], capture_output=True, text=True, cwd=root)
-    assert r.returncode == 0, r.stderr
+    r = CliRunner().invoke(app, ["release", str(start), "--out", str(out), "--width-confidence", "0.99",
+                                 "--depth-confidence", "0.9", *release])
+    assert r.exit_code == 0, r.output
     model, meta = load_sam(out)
     before = load_sam(start)[0].state_dict()
     lg = load_lightglue("lightglue", adaptive=False).state_dict()
@@ -176,10 +178,11 @@ def test_release_with_width_confidence_adds_lightglues_heads_and_refuses_other_m
     assert torch.equal(model.adaptive.matchability[3].weight, lg["log_assignment.3.matchability.weight"])
     assert torch.equal(model.adaptive.token_confidence[7].bias, lg["token_confidence.7.token.0.bias"])
     assert all(torch.equal(v, model.state_dict()[k]) for k, v in before.items())
-    r = subprocess.run([sys.executable, str(tool), str(root / "weights" / "previous" / "sam_sift_r2.safetensors"), "--out",
-                        str(tmp_path / "no.safetensors"), "--width-confidence", "0.99", *release],
-                       capture_output=True, text=True, cwd=root)
-    assert r.returncode != 0 and "not a LightGlue start" in r.stderr and "Traceback" not in r.stderr
+    r = CliRunner().invoke(app, ["release", str(root / "weights" / "previous" / "sam_sift_r2.safetensors"), "--out",
+                                 str(tmp_path / "no.safetensors"), "--width-confidence", "0.99", *release])
+    assert r.exit_code == 1 and "Traceback" not in r.output
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:") and "not a LightGlue start" in lines[0], r.stderr
     assert not (tmp_path / "no.safetensors").exists()
 
 

@@ -138,19 +138,27 @@ def test_train_freeze_keeps_the_named_parameters(tiny_pairs, tmp_path):
     assert "Traceback" not in r.output
 
 
-def test_transplant_tool_writes_loadable_weights(tmp_path, lightglue):
-    import subprocess
-    import sys
-    from pathlib import Path
-
+def test_lightglue_start_command_writes_loadable_weights(tmp_path, lightglue):
+    """`samcli lightglue-start`: LightGlue-ALIKED's transformer as SAM weights that load, with how they were made in
+    their metadata; features of another descriptor size are one clear line and no file."""
     from sam.model import load_sam
+    from samcli.main import app
 
-    root = Path(__file__).resolve().parents[1]
     out = tmp_path / "start.safetensors"
-    r = subprocess.run([sys.executable, str(root / "tools" / "lightglue_start.py"), "--dustbin", "7", "--out", str(out)],
-                       capture_output=True, text=True, cwd=root)
-    assert r.returncode == 0, r.stderr
+    r = CliRunner().invoke(app, ["lightglue-start", "--dustbin", "7", "--out", str(out)])
+    assert r.exit_code == 0, r.output
     model, meta = load_sam(out)
-    assert meta["features"] == "aliked" and meta["lightglue_start"]["dustbin"] == 7.0
+    assert meta["features"] == "aliked" and meta["lightglue_start"] == {"peer": "lightglue", "dustbin": 7.0, "seed": 0}
     assert model.conf["layer_type"] == "sequential" and model.conf["n_layers"] == 9
+    assert model.conf["match_threshold"] == 0.2 and not model.conf["adaptive_heads"]
     assert json.dumps(meta["lightglue_start"])
+    sift = tmp_path / "sift.safetensors"
+    r = CliRunner().invoke(app, ["lightglue-start", "--dustbin", "12", "--features", "rootsift", "--theta", "0.3",
+                                 "--out", str(sift)])
+    assert r.exit_code == 0, r.output
+    model, meta = load_sam(sift)
+    assert meta["features"] == "rootsift" and model.conf["match_threshold"] == 0.3
+    r = CliRunner().invoke(app, ["lightglue-start", "--dustbin", "7", "--features", "xfeat", "--out", str(tmp_path / "x.safetensors")])
+    assert r.exit_code == 1 and r.stderr.strip().splitlines() == [
+        "error: features 'xfeat': a LightGlue start takes 128-d descriptors (rootsift, sift, aliked)"], r.stderr
+    assert not (tmp_path / "x.safetensors").exists()

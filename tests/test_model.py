@@ -294,28 +294,36 @@ def test_shared_mlps_treat_both_images_alike_and_save(pair_factory, tmp_path):
         assert torch.equal(loaded(data)["matches0"], a["matches0"])
 
 
-def test_share_mlps_tool_keeps_every_other_tensor(pair_factory):
-    """tools/share_mlps.py: a separate-MLP model whose two MLPs are equal becomes a shared model with the
-    same outputs; --merge mean averages the two MLPs' tensors."""
-    import sys
-    from pathlib import Path
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
-    from share_mlps import share_mlps
+def _attention_entropy(model, data: dict) -> list[dict]:
+    """Per layer of `model` on `data`: {"self", "cross"}, the mean entropy (nats) of image 0's attention rows over its
+    real tokens (rotated as the layer rotates them), recomputed from each layer's inputs."""
+    from sam.model.encoding import apply_rotary
 
-    data, _, _ = pair_factory(B=1, M=20, N=16, seed=2)
-    model = small_model(seed=3, alpha_init=30.0, nn_init=True)
-    for layer in model.layers:
-        torch.nn.init.normal_(layer.mlp0[-1].weight, std=0.02)
-        layer.mlp1.load_state_dict(layer.mlp0.state_dict())
-    shared = share_mlps(model, "mean")
-    assert shared.conf["separate_mlps"] is False
-    with torch.no_grad():
-        assert torch.allclose(model(data)["log_assignment"], shared(data)["log_assignment"], atol=1e-5)
-        model.layers[0].mlp1[-1].weight.add_(1.0)
-        merged = share_mlps(model, "mean").layers[0].mlp0[-1].weight
-        assert torch.allclose(merged, model.layers[0].mlp0[-1].weight + 0.5)
-    with pytest.raises(ValueError, match="merge"):
-        share_mlps(model, "max")
+    rows = []
+
+    def entropy(q, k, query_mask, key_mask):
+        logits = (q @ k.transpose(-1, -2)) / q.shape[-1] ** 0.5
+        p = logits.masked_fill(~key_mask[:, None, None, :], float("-inf")).softmax(-1)
+        h = -(p * p.clamp_min(1e-30).log()).sum(-1).mean(1)  # [B, M']
+        return float(h[query_mask].mean())
+
+    def hook(layer, args, kwargs, out):
+        x0, x1 = args[:2]
+        m0, m1 = (m if m is not None else torch.ones(x.shape[:2], dtype=torch.bool) for m, x in zip(args[2:4], (x0, x1)))
+        q0, k0, _ = layer._qkv(x0)
+        _, k1, _ = layer._qkv(x1)
+        rope0 = kwargs.get("rope0")
+        q0s, k0s = (q0, k0) if rope0 is None else (apply_rotary(q0, rope0), apply_rotary(k0, rope0))
+        rows.append({"self": entropy(q0s, k0s, m0, m0), "cross": entropy(q0, k1, m0, m1)})
+
+    handles = [layer.register_forward_hook(hook, with_kwargs=True) for layer in model.layers]
+    try:
+        with torch.inference_mode():
+            model(data)
+    finally:
+        for h in handles:
+            h.remove()
+    return rows
 
 
 def test_qk_init_gain_keeps_the_nn_start_and_makes_attention_attend(pair_factory):
@@ -323,13 +331,9 @@ def test_qk_init_gain_keeps_the_nn_start_and_makes_attention_attend(pair_factory
     branches are zero), every tensor but Q / K is what the same seed gives without it, and attention on
     unit-norm descriptors is far from uniform (torch's init: within 1 % of log N')."""
     import math
-    import sys
-    from pathlib import Path
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
-    from probe_context import attention_entropy
 
     def layer0(model):  # (self, cross) entropy of layer 0
-        row = attention_entropy(model, data)[0]
+        row = _attention_entropy(model, data)[0]
         return row["self"], row["cross"]
 
     data, _, _ = pair_factory(B=2, M=40, N=40, dim=32, seed=5)

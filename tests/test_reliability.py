@@ -240,6 +240,13 @@ def cli_cases(f):
         "ablation/truncated data": (["ablation", "--data", f["h5_trunc"], "--val", f["pairs_h5"], "--out", d / "out" / "abl",
                                      "--budget-steps", "1"], "not a readable h5"),
         "bench/bad keypoints": (["bench", "--keypoints", "many"], "comma-separated integers"),
+        "release/pickle weights": (["release", f["w"], f["w_pickle"], "--out", d / "out" / "r.safetensors"], "pickle"),
+        "release/weights of another architecture": (["release", f["w"], f["w64"], "--out", d / "out" / "r.safetensors"],
+                                                    "is not of the architecture of"),
+        "lightglue-start/out not safetensors": (["lightglue-start", "--dustbin", "7", "--out", d / "out" / "s.pt"],
+                                                "--out must end in .safetensors"),
+        "eval compare/missing report": (["eval", "compare", d / "nope.json", f["a"]], "report not found"),
+        "eval compare/not a report": (["eval", "compare", f["a"], f["a"]], "not a JSON report"),
     }
 
 
@@ -344,7 +351,7 @@ def test_pickles_never_run(files, tmp_path):
 
     with pytest.raises(ValueError):
         load_superpoint_state(files["w_exploit"])
-    with pytest.raises(ValueError, match="pickled checkpoint of an older version: convert it once"):
+    with pytest.raises(ValueError, match="pickled checkpoint of an older version: only safetensors checkpoints are read"):
         load_checkpoint(files["dir"] / "ckpt_run" / "checkpoint_last.pt")
     with pytest.raises(ValueError, match="unreadable checkpoint .* pickle"):
         load_checkpoint(files["dir"] / "ckpt_run" / "checkpoint_last.safetensors")

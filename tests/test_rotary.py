@@ -1,15 +1,12 @@
 """`model.rotary`: LightGlue's rotary encoding of relative positions in self-attention (README "Attention that attends").
 Its attention depends on position differences only, group tokens are not rotated, the fast inference path equals
-the reference, training's gradients reach W_r, and tools/grow_layers.py --rotary adds it to trained weights."""
+the reference and training's gradients reach W_r."""
 import copy
-import sys
-from pathlib import Path
 
 import torch
 
 from test_fast_paths import assert_fast_equals_reference, structured_model
 
-from sam import SAM
 from sam.model.encoding import RotaryPositions, apply_rotary
 
 
@@ -59,38 +56,3 @@ def test_training_gradients_reach_wr(pair_factory):
     out = model(data)
     model.loss(out, {"gt_matches0": gt0, "gt_matches1": gt1})["total"].mean().backward()
     assert model.rotary.Wr.weight.grad is not None and model.rotary.Wr.weight.grad.abs().sum() > 0
-
-
-def test_grow_rotary_adds_wr_and_keeps_every_other_tensor(tmp_path):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
-    from grow_layers import grow
-
-    torch.manual_seed(0)
-    model = SAM(input_dim=32, descriptor_dim=64, n_layers=2, num_heads=4).eval()
-    grown = grow(model, 2, rotary=True)
-    assert grown.conf["rotary"] is True and model.conf["rotary"] is False
-    a, b = model.state_dict(), grown.state_dict()
-    assert set(b) - set(a) == {"rotary.Wr.weight"}
-    assert all(torch.equal(a[k], b[k]) for k in a)
-    assert grow(grown, 3).conf["rotary"] is True  # a rotary model keeps it when deepened
-
-
-def test_grow_qk_gain_replaces_only_q_and_k(tmp_path):
-    """--qk-gain: every layer's Q and K rows become one gain x orthogonal matrix (biases 0); V and every other
-    tensor stay the trained model's."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
-    from grow_layers import grow
-
-    torch.manual_seed(0)
-    model = SAM(input_dim=32, descriptor_dim=64, n_layers=2, num_heads=4).eval()
-    grown = grow(model, 2, qk_gain=8.0)
-    assert grown.conf["qk_init_gain"] == 8.0 and grown.conf["rotary"] is False
-    a, b = model.state_dict(), grown.state_dict()
-    assert set(a) == set(b)
-    assert [k for k in a if not torch.equal(a[k], b[k])] == [f"layers.{i}.qkv.{p}" for i in range(2) for p in ("weight", "bias")]
-    C = 64
-    for i in range(2):
-        w, bias = b[f"layers.{i}.qkv.weight"], b[f"layers.{i}.qkv.bias"]
-        assert torch.equal(w[:C], w[C:2 * C]) and torch.equal(w[2 * C:], a[f"layers.{i}.qkv.weight"][2 * C:])
-        assert torch.allclose(w[:C] @ w[:C].T, 64.0 * torch.eye(C), atol=1e-3)
-        assert torch.equal(bias[:2 * C], torch.zeros(2 * C)) and torch.equal(bias[2 * C:], a[f"layers.{i}.qkv.bias"][2 * C:])

@@ -126,30 +126,6 @@ def test_checkpoint_write_failure_keeps_last_good(tiny_pairs, tmp_path, monkeypa
     assert not list(run.glob(".checkpoint_last.safetensors.tmp*"))
 
 
-def test_legacy_pickled_checkpoint_converts_to_an_equal_safetensors_one(tiny_pairs, tmp_path):
-    """tools/convert_checkpoint.py: an old checkpoint_last.pt (torch.save of the same dict) becomes a
-    checkpoint that --resume continues from, with every tensor and setting unchanged."""
-    train, val = tiny_pairs
-    run = tmp_path / "run"
-    assert CliRunner().invoke(app, ["train", "--config", str(TINY), "--data", str(train), "--out", str(run),
-                                    "--max-steps", "2", "--quiet"]).exit_code == 0
-    state = load_checkpoint(run / "checkpoint_last.safetensors")
-    (run / "checkpoint_last.safetensors").unlink()
-    torch.save(state, run / "checkpoint_last.pt")
-    r = subprocess.run([sys.executable, str(ROOT / "tools" / "convert_checkpoint.py"), str(run / "checkpoint_last.pt"),
-                        "--remove"], capture_output=True, text=True, cwd=ROOT)
-    assert r.returncode == 0, r.stderr
-    back = load_checkpoint(run / "checkpoint_last.safetensors")
-    assert not (run / "checkpoint_last.pt").exists()
-    assert back["step"] == 2 and back["config"] == state["config"] and back["scheduler"] == state["scheduler"]
-    assert all(torch.equal(back["model"][k], v) for k, v in state["model"].items())
-    for i, entries in state["optimizer"]["state"].items():
-        assert all(torch.equal(back["optimizer"]["state"][i][k], v) for k, v in entries.items())
-    r = CliRunner().invoke(app, ["train", "--config", str(TINY), "--data", str(train), "--out", str(run),
-                                 "--max-steps", "3", "--quiet", "--resume"])
-    assert r.exit_code == 0, r.output
-
-
 def test_non_finite_batch_is_skipped(tiny_pairs, tmp_path):
     train, val = tiny_pairs
     poisoned = tmp_path / "poisoned.h5"
@@ -264,21 +240,6 @@ def test_resume_takes_the_recipe_from_the_checkpoint_and_threads_from_the_comman
     assert cfg["num_threads"] == 2 and cfg["lr"] == lr
     assert load_checkpoint(run / "checkpoint_last.safetensors")["step"] == 3
     torch.set_num_threads(threads)
-
-
-def test_equal_time_curve_joins_stages_on_one_clock(tmp_path):
-    """tools/equal_time.py: an arm of two runs one after the other has one clock (minutes since the arm's first
-    timed line), and a validation line takes the time of the training line before it."""
-    sys.path.insert(0, str(ROOT / "tools"))
-    from equal_time import arm_curve
-
-    a, b = tmp_path / "a", tmp_path / "b"
-    for d, lines in ((a, [{"step": 0, "f1": 50.0}, {"step": 10, "loss": 1.0, "time": 1000.0},
-                          {"step": 20, "loss": 1.0, "time": 1060.0}, {"step": 20, "f1": 60.0}]),
-                     (b, [{"step": 0, "f1": 61.0}, {"step": 10, "loss": 1.0, "time": 1300.0}, {"step": 10, "f1": 70.0}])):
-        d.mkdir()
-        (d / "metrics.jsonl").write_text("".join(json.dumps(m) + "\n" for m in lines))
-    assert arm_curve([a, b]) == [(1.0, 20, 60.0), (1.0, 0, 61.0), (5.0, 10, 70.0)]
 
 
 def test_deep_supervision_trains_the_adaptive_heads(tiny_pairs, tmp_path):

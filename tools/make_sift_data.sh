@@ -1,14 +1,19 @@
 #!/usr/bin/env bash
 # SAM-RootSIFT's training and validation data on a fresh machine (data/ is not in git), with SIFT's keypoint sizes
-# and orientations, straight into the files that `SO=1` reads (tools/arms_sift_hard.sh, eval_sift_selection.sh,
-# eval_sift_candidates.sh); ~30 min on 2 cores (29 on an AMD EPYC). Steps whose output exists are skipped, so an
-# interrupted run resumes.
+# and orientations (model.scale_ori), into data/so/: ~30 min on 2 cores (29 on an AMD EPYC). Steps whose output
+# exists are skipped, so an interrupted run resumes.
 #   bash tools/make_sift_data.sh
 # The recipes are those of README "SAM-RootSIFT r2 … r4" and tools/make_aliked_data.sh (same photos, split, seeds),
-# so the validation and test files are the same pairs as before. One difference: data/so/train.h5 is 3,000 fresh
-# pairs (seed 5) of all 180 training photos, where tools/make_sift_scale_ori_data.sh kept the first 3,000 of the
-# old 6,000-pair file, which are of the first 90 photos only (pair i is of photo i·180/num_pairs).
-# A machine that still has the pair files from before sizes existed: tools/make_sift_scale_ori_data.sh instead.
+# so the validation and test files are the same pairs as before. What it writes:
+#   data/train_photos, data/val_photos   links to exactly the photos of each split (180 / 46 photos)
+#   data/so/split_train.h5, split_val.h5 the split's 850 / 150 pairs (the trainer's in-loop validation)
+#   data/so/train.h5              3,000 fresh pairs (seed 5) of the 180 training photos
+#   data/so/parallax_train.h5     depth pairs of 40 rendered training scenes (seeds 100-139); parallax_val.h5 of 12
+#                                 validation scenes (seeds 200-211)
+#   data/so/val.h5                300 pairs of the 46 held-out photos
+#   data/so/hard_val.h5, hard_val2.h5   200 + 600 hard-preset pairs of the held-out photos (seeds 2, 4): selection
+#   data/so/hard.h5               200 hard pairs (seed 1) of the held-out photos: a test set, never tuned on
+#   data/so/*_swapped.h5          val, hard and parallax_val with the two images exchanged (tools/swap_pairs.py)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PHOTOS=(--images /usr/share/wallpapers --images /usr/share/backgrounds --images /usr/share/desktop-base)
@@ -16,7 +21,7 @@ PACKAGES="plasma-workspace-wallpapers mate-backgrounds gnome-backgrounds ukui-wa
   lomiri-wallpapers-16.04 lomiri-wallpapers-20.04 sway-backgrounds"
 # shellcheck disable=SC2086
 dpkg -s $PACKAGES >/dev/null 2>&1 || DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $PACKAGES >/dev/null
-mkdir -p data/split data/so data/rootsift data/rootsift_hard
+mkdir -p data/split data/so data/rootsift
 log() { echo "[$(date +%H:%M:%S)] $*"; }
 source tools/scene_helpers.sh  # scene_depth_pairs
 pairs() {  # out, then samcli prepare homography's arguments

@@ -14,7 +14,7 @@ softmaxes are never stored for backward) or "shared" (the reference, S materiali
 
 `SequentialAttentionLayer` (`model.layer_type: sequential`, not in the paper) is LightGlue's layer instead: a
 self-attention block, then a cross-attention block, each with its own projections and MLP, so that a pretrained
-LightGlue's transformer can be SAM's start (sam.model.lightglue_start, tools/lightglue_start.py).
+LightGlue's transformer can be SAM's start (sam.model.lightglue_start, `samcli lightglue-start`).
 """
 from __future__ import annotations
 

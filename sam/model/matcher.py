@@ -196,8 +196,8 @@ class SAM(nn.Module):
         if self.conf["scale_ori"]:
             if image.get("scales") is None or image.get("oris") is None:
                 raise ValueError("these weights take keypoint scales and orientations (model.scale_ori: SIFT's) and the "
-                                 "features have none: extract SIFT features again (files written before 2026-12-20 "
-                                 "lack them; tools/add_scale_ori.py completes pair files)")
+                                 "features have none: extract SIFT features again (pair files written before 2026-12-20 "
+                                 "lack them; sam.data.prepare.add_scale_ori completes one)")
             shape = keypoint_shape(image["scales"].float(), image["oris"].float(), size.float(), self.conf["keypoint_norm"])
         # fp32, not bf16: descriptors differ in their low bits, and the wave encoder's phases and the rotary angles are
         # several radians; with the encoder in bf16 SAM-RootSIFT r4 kept 98.6 % of its fp32 graf matches, 99.3 % without

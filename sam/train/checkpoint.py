@@ -74,13 +74,14 @@ def is_checkpoint(path) -> bool:
 def load_checkpoint(path) -> dict:
     """{"model", "optimizer", "scheduler", "step", "best_f1", "rng_torch", ["rng_cuda"], "config"}; ValueError in
     one line for anything that is not a SAM checkpoint (a pickled `checkpoint_*.pt` of older versions included:
-    `python tools/convert_checkpoint.py` rewrites one)."""
+    nothing pickled is ever loaded)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
     if path.suffix == ".pt":
-        raise ValueError(f"{path} is a pickled checkpoint of an older version: convert it once with "
-                         f"python tools/convert_checkpoint.py {path}")
+        raise ValueError(f"{path} is a pickled checkpoint of an older version: only safetensors checkpoints are "
+                         "read (nothing pickled is loaded); start a new run from its run's model.safetensors "
+                         "(train.init_weights) instead")
     try:
         tensors, meta = read_safetensors(path)
         if meta.get("format") != FORMAT:
