@@ -73,14 +73,16 @@ def average_states(states: list[dict], names: list | None = None) -> dict:
 
 def release_weights(weights: list, out, match_threshold: float | None = None, *, recipe: str | None = None,
                     data: str | None = None, threshold_from: str | None = None, width_confidence: float | None = None,
-                    depth_confidence: float = -1.0, bidirectional: bool = False, features: str | None = None) -> dict:
+                    depth_confidence: float = -1.0, bidirectional: bool = False, features: str | None = None,
+                    storage: str = "float32") -> dict:
     """Write the release of `weights` (one file, or several of one architecture averaged uniformly) to `out` and
     return its metadata (with "match_threshold"). The first file's config and metadata (step, features, ...) are
     kept; θ is `match_threshold` (None: the first file's); `recipe`, `data`, `threshold_from` are the description
     written (a source's own description is not carried over). `width_confidence` adds LightGlue-ALIKED's adaptive
     heads and prunes points at inference (LightGlue: 0.99), `depth_confidence` turns on early stopping too (-1: off;
     SAM's head is trained on the last layer's tokens only); ValueError for a model whose transformer is not
-    LightGlue's. `bidirectional` scores both image orders at inference (model.bidirectional)."""
+    LightGlue's. `bidirectional` scores both image orders at inference (model.bidirectional). `storage` float16 halves
+    the file, as the shipped weights are stored (sam.io.weights.save_weights)."""
     weights = [str(w) for w in weights]
     if not weights:
         raise ValueError("no weights to release")
@@ -108,7 +110,9 @@ def release_weights(weights: list, out, match_threshold: float | None = None, *,
     described = {"recipe": recipe, "data": data, "match_threshold_from": threshold_from,
                  "averaged_with": weights[1:] or None}
     extra.update({k: v for k, v in described.items() if v is not None})
-    save_weights(model, out, extra)
+    if storage != "float32":
+        extra["storage"] = storage
+    save_weights(model, out, extra, storage)
     return {**extra, "match_threshold": model.conf["match_threshold"]}
 
 

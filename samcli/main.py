@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import typer
 
-from . import ablation, bench, match, match_pairs, prepare, release, train
+from . import ablation, app as app_cli, bench, match, match_pairs, prepare, release, train
 from . import eval as eval_cli
 from . import eval_compare, eval_pose
 
@@ -35,6 +35,7 @@ app.command("ablation")(ablation.ablation)
 app.command("bench")(bench.bench)
 app.command("release")(release.release)
 app.command("lightglue-start")(release.lightglue_start)
+app.command("app")(app_cli.app)
 
 
 def main():

@@ -32,6 +32,8 @@ def release(
                                        "(model.bidirectional)."),
     features: Optional[str] = typer.Option(None, "--features", help="The features a checkpoint was trained on "
                                            "(default: read from its training data, config data.train)."),
+    storage: str = typer.Option("float32", "--storage", help="float32 | float16 (half the file, as the shipped "
+                                "weights; loaded as float32)."),
 ):
     """Write released weights: θ and a description of how they were made in the metadata, optionally the uniform
     average of several weights and LightGlue's adaptive heads."""
@@ -39,7 +41,7 @@ def release(
 
     meta = release_weights(weights, out, theta, recipe=recipe, data=data, threshold_from=threshold_from,
                            width_confidence=width_confidence, depth_confidence=depth_confidence,
-                           bidirectional=bidirectional, features=features)
+                           bidirectional=bidirectional, features=features, storage=storage)
     parts = [f"{meta['features']} features"] + ([f"step {meta['step']}"] if "step" in meta else [])
     parts += [f"the average of {len(weights)} weights"] if len(weights) > 1 else []
     parts += ["LightGlue's adaptive heads"] if width_confidence is not None else []

@@ -75,6 +75,14 @@ def test_release_averages_sets_theta_and_writes_the_description(tmp_path):
     assert torch.equal(model.state_dict()["layers.0.qkv.weight"], states[0]["layers.0.qkv.weight"])
     assert not {"recipe", "data", "match_threshold_from", "averaged_with"} & set(meta)
 
+    # --storage float16: the shipped files' storage, recorded; the model loads as float32 within float16 rounding
+    half = tmp_path / "half.safetensors"
+    assert _release(a, "--out", half, "--storage", "float16").exit_code == 0
+    model, meta = load_sam(half)
+    assert meta["storage"] == "float16" and half.stat().st_size < 0.6 * one.stat().st_size
+    w = model.state_dict()["layers.0.qkv.weight"]
+    assert w.dtype == torch.float32 and torch.allclose(w, states[0]["layers.0.qkv.weight"], rtol=1e-3, atol=1e-4)
+
 
 def test_average_counts_missing_scale_ori_as_zeros_and_refuses_other_architectures(tmp_path):
     with_so = load_sam(_weights(tmp_path / "so.safetensors", 0, scale_ori=True))[0].state_dict()
@@ -123,7 +131,8 @@ def test_release_of_a_training_checkpoint(tiny_pairs, tmp_path):
     assert load_sam(tmp_path / "named.safetensors")[1]["features"] == "sift"
 
 
-@pytest.mark.parametrize("case", ["missing", "pickle", "not weights", "out suffix", "out is an input", "theta"])
+@pytest.mark.parametrize("case", ["missing", "pickle", "not weights", "out suffix", "out is an input", "theta",
+                                  "storage"])
 def test_release_bad_input_is_one_line_and_no_file(tmp_path, case):
     a = _weights(tmp_path / "a.safetensors", 0)
     out = tmp_path / "out.safetensors"
@@ -136,6 +145,7 @@ def test_release_bad_input_is_one_line_and_no_file(tmp_path, case):
         "out suffix": ([a, "--out", tmp_path / "out.pt"], "--out must end in .safetensors"),
         "out is an input": ([a, "--out", a], "is one of the weights released"),
         "theta": ([a, "--out", out, "--theta", "1.5"], ""),
+        "storage": ([a, "--out", out, "--storage", "int4"], "unknown storage 'int4'"),
     }[case]
     r = _release(*args)
     if case == "theta":  # typer's own range check: a usage error, exit 2
