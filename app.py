@@ -25,16 +25,20 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=int(os.environ.get("GRADIO_SERVER_PORT", 7860)),
                    help="port (default $GRADIO_SERVER_PORT or 7860)")
-    p.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help=f"SAM safetensors (default {DEFAULT_WEIGHTS})")
+    p.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS,
+                   help=f"SAM weights: a .safetensors file or a shipped model's name, sam_aliked or sam_sift (default {DEFAULT_WEIGHTS})")
     return p.parse_args(argv)
 
 
 def main(argv=None) -> None:
     args = parse_args(argv)
     try:
-        if not args.weights.is_file():  # checked before the heavy imports: fails in a moment
-            hint = " (not trained/shipped yet? pass --weights PATH)" if args.weights == DEFAULT_WEIGHTS else ""
-            raise FileNotFoundError(f"weights not found: {args.weights}{hint}")
+        if not args.weights.is_file():  # checked before gradio's import: fails in a moment
+            if args.weights == DEFAULT_WEIGHTS:
+                raise FileNotFoundError(f"weights not found: {args.weights} (not shipped? pass --weights PATH)")
+            from sam.io.weights import weights_path
+
+            args.weights = weights_path(args.weights)  # a shipped model's name, or one line naming them
         from sam.webapp import serve
 
         serve(args.weights, args.host, args.port)

@@ -32,7 +32,7 @@ def bench(
     e2e_keypoints: int = typer.Option(2048, "--e2e-keypoints", min=0, help="SIFT keypoints for end to end (0: skip)."),
     flops: bool = typer.Option(True, "--flops/--no-flops", help="Count FLOPs (one extra forward per size)."),
     sinkhorn: bool = typer.Option(True, "--sinkhorn/--no-sinkhorn", help="Sinkhorn alone: log-space reference vs exp path."),
-    weights: Optional[Path] = typer.Option(None, "--weights", help="Time this SAM safetensors instead of the random paper-config SAM."),
+    weights: Optional[Path] = typer.Option(None, "--weights", help="Time these SAM weights (a .safetensors file or a shipped model's name) instead of the random paper-config SAM."),
     out: Optional[Path] = typer.Option(None, "--out", help="Write the full report as JSON."),
     markdown: Optional[Path] = typer.Option(None, "--markdown", help="Write the tables as Markdown."),
 ):

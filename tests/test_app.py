@@ -204,7 +204,8 @@ def _start_error(*args):
 
 def test_app_fails_at_start_with_one_line_for_missing_or_bad_weights(tmp_path):
     missing = tmp_path / "nope.safetensors"
-    assert _start_error("--weights", str(missing)) == f"error: weights not found: {missing}"
+    assert _start_error("--weights", str(missing)).startswith(f"error: weights not found: {missing} (a .safetensors "
+                                                             "file, or a shipped model: sam_aliked, sam_sift)")
     bad = tmp_path / "bad.safetensors"
     bad.write_bytes(b"\x00" * 64)
     assert "corrupt or unreadable safetensors" in _start_error("--weights", str(bad))

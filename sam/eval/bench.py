@@ -331,10 +331,10 @@ def run_bench(keypoints=KEYPOINTS, matchers=("sam", "superglue"), repeats: int =
     for m in matchers:
         if m not in MATCHERS:
             raise ValueError(f"unknown matcher '{m}': choose from {', '.join(MATCHERS)}")
-    if weights:
-        weights = str(Path(weights).resolve())
-        if not Path(weights).is_file():
-            raise FileNotFoundError(f"weights not found: {weights}")
+    if weights:  # a file or a shipped model's name, resolved once for the subprocesses
+        from ..io.weights import weights_path
+
+        weights = str(weights_path(weights).resolve())
     if threads:
         torch.set_num_threads(int(threads))
     say = progress or (lambda text: None)
