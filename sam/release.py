@@ -21,7 +21,7 @@ from .train.checkpoint import is_checkpoint, load_checkpoint
 
 # Metadata that describes how one file was made: a release writes its own, never its sources'.
 DESCRIPTION_KEYS = ("recipe", "data", "match_threshold_from", "averaged_with")
-# Metadata of a source that is no longer true of the file written (save_weights writes float32).
+# Metadata of a source that is no longer true of the file written (its storage: this release sets its own).
 DROPPED_KEYS = ("format", "config", "storage")
 
 
