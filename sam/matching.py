@@ -139,7 +139,9 @@ class Matcher:
 
     def long_side(self, resize: int | None = None) -> int:
         """The long side (px) images larger than it are downscaled to: `resize`, or with None the extractor's
-        matching size (1024 for learned features, 1600 for SIFT), with 0 the original size up to MAX_IMAGE_SIDE."""
+        matching size (1024 for learned features, 1600 for SIFT), with 0 the original size up to MAX_IMAGE_SIDE.
+        An extractor with `upsample` set (ALIKED by default, as LightGlue's `extract`) also brings smaller images
+        up to it, except with resize 0 (see `extract`)."""
         if resize is None:
             return self.extractor.matching_long_side
         if 0 < resize < 16:
@@ -156,6 +158,15 @@ class Matcher:
         if h < 2 or w < 2:
             raise ValueError(f"image of {W}x{H} pixels is too small to match")
         long_side = self.long_side(resize)
+        if hasattr(self.extractor, "extract_for_matching"):
+            # the extractor resizes itself, in float (ALIKED: the reference pipeline, LightGlue's `extract`): to
+            # `long_side`, smaller images up too when its `upsample` is set, except with resize 0 (original size)
+            upsample = bool(getattr(self.extractor, "upsample", False)) and resize != 0
+            size = self.extractor.matching_size(w, h, long_side, upsample)
+            if (size != (w, h) or (W, H) != (w, h)) and notices is not None and not resize:
+                notices.append(f"image of {W}x{H} resized to {size[0]}x{size[1]} for matching")
+            feats = self.extractor.extract_for_matching(gray, long_side, upsample)
+            return feats if (W, H) == (w, h) else feats.scaled(W / w, H / h, (W, H))
         small, scale = resize_long_side(gray, long_side)
         if (scale != 1.0 or (W, H) != (w, h)) and notices is not None and not resize:
             notices.append(f"image of {W}x{H} resized to {small.shape[1]}x{small.shape[0]} for matching")
