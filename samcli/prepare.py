@@ -195,3 +195,30 @@ def teacher(
         task = bar.add_task("teacher", total=None, info="")
         n = label_pairs(data, out, peer, top_k, overwrite, progress=lambda done, total: bar.update(task, completed=done, total=total))
     console.print(f"{n} pairs labelled by {peer} -> {out}")
+
+
+@app.command("capture-pairs")
+@user_errors
+def capture_pairs(
+    images: List[Path] = typer.Option(..., "--images", help="Folder of photos (repeatable); never the evaluation images."),
+    out: Path = typer.Option(..., "--out", help="Output folder: images/*.jpg, pairs.txt, homographies.h5, capture.json."),
+    num_pairs: int = typer.Option(150, "--num-pairs", min=1),
+    seed: int = typer.Option(0, "--seed"),
+    strength: str = typer.Option("hard", "--strength", help="moderate (roll ±20°, tilt ±15°, zoom 0.7-1.4x) | "
+                                 "hard (roll ±45°, tilt ±30°, zoom 0.5-2x); photometry milder for moderate."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a set already in OUT (only once the new one is complete)."),
+):
+    """Image pairs as a camera sees them (turned, tilted, zoomed; exposure, blur, noise, JPEG), with the true
+    homographies, for `samcli eval image-pairs`."""
+    from sam.data.capture import capture_config, write_capture_set
+
+    cfg = capture_config(strength)
+    with progress_bar() as bar:
+        task = bar.add_task(f"capture pairs · {strength}", total=num_pairs, info="")
+        report = write_capture_set(images, out, num_pairs, seed, strength, cfg, overwrite, progress=lambda: bar.advance(task))
+    if report["unreadable"]:
+        err_console.print(f"[yellow]warning:[/] skipped {len(report['unreadable'])} unreadable images", highlight=False, soft_wrap=True)
+    if report["too_small"] or report["duplicates"]:
+        err_console.print(f"[yellow]notice:[/] skipped {len(report['too_small'])} images under 640x480 and "
+                          f"{len(report['duplicates'])} copies of another (capture.json lists them)", highlight=False, soft_wrap=True)
+    console.print(f"{report['pairs']} pairs of {report['photos']} photos -> {out}")
