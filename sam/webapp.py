@@ -117,7 +117,7 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     saved matches).
     Bad input raises gr.Error (shown in the page); notices become gr.Info / gr.Warning.
     """
-    (img0, size0), (img1, size1) = _read(image0, "the first image"), _read(image1, "the second image")
+    img0, img1 = _read(image0, "the first image")[0], _read(image1, "the second image")[0]  # for the pictures
     if ransac not in RANSAC_METHODS:
         raise gr.Error(f"RANSAC must be one of {', '.join(RANSAC_METHODS)}, not '{ransac}'")
     if save_format not in SAVE_FORMATS:
@@ -143,8 +143,10 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     try:
         matcher = get_matcher(weights or DEFAULT_WEIGHTS, max_keypoints, matcher_name,
                               None if features == "auto" else features)
-        result = matcher.match(img0, img1, resize, ransac,
-                               ransac_threshold if ransac != "none" else None, original_sizes=(size0, size1),
+        # matched from the files, decoded as samcli match / match-pairs decode them (the same matches everywhere);
+        # the colour decodes above are for the pictures
+        result = matcher.match(Path(image0), Path(image1), resize, ransac,
+                               ransac_threshold if ransac != "none" else None,
                                match_threshold=match_threshold if matcher.model is not None else None)
     except (ValueError, FileNotFoundError) as e:
         raise gr.Error(str(e).splitlines()[0]) from e

@@ -11,8 +11,9 @@ from rich.console import Console
 
 from sam.cancel import Cancelled, cancel_requested, check_cancelled, request_cancel
 
-RESIZE_HELP = ("Downscale larger images to this long side (px) before extraction (default: the features' matching "
-               "size, 1024 for learned features, 1600 for SIFT; 0: the original size up to 2000 px).")
+RESIZE_HELP = ("Long side (px) images are extracted at (default: the features' matching size: ALIKED resizes every "
+               "image to 1024, up or down, as LightGlue's extract() does; XFeat and SuperPoint downscale larger images "
+               "to 1024, SIFT to 1600; 0: the original size, downscaled only above 2000 px).")
 
 console = Console(stderr=False)
 err_console = Console(stderr=True)

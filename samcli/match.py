@@ -10,6 +10,24 @@ from sam.defaults import DEFAULT_MAX_KEYPOINTS, DRAWN_MATCHES
 
 from .common import RESIZE_HELP, console, err_console, user_errors
 
+RUNTIME_HELP = ("SAM's runtime: torch (default) | onnx (the exported graph on onnxruntime, fp32; exported once into "
+                "~/.cache/sam/onnx; needs pip install 'sam-matcher[onnx]').")
+
+
+def prepare_runtime(runtime: str, weights) -> None:
+    """--runtime onnx: refuse bad values / a missing onnxruntime in one line, and export the weights into the cache
+    (minutes, once) with a line saying so, before the matcher is built."""
+    from sam.onnx.runtime import cached_model, cached_path, check_runtime
+
+    check_runtime(runtime)
+    if runtime == "onnx":
+        from sam.io.weights import weights_path
+
+        path = weights_path(weights)
+        if not cached_path(path).is_file():
+            err_console.print(f"[dim]onnx:[/] exporting {path.name} to {cached_path(path)} (once)", highlight=False)
+            cached_model(path)
+
 
 @user_errors
 def match(
@@ -30,6 +48,7 @@ def match(
     features: Optional[str] = typer.Option(None, "--features", help="rootsift | sift | aliked | xfeat | superpoint (default: what the matcher was trained on)."),
     detection_threshold: Optional[float] = typer.Option(None, "--detection-threshold", min=0.0, help="Score threshold of the learned detectors."),
     dtype: Optional[str] = typer.Option(None, "--dtype", help="SAM's network dtype: auto (default) | float32 (the reference) | bfloat16."),
+    runtime: str = typer.Option("torch", "--runtime", help=RUNTIME_HELP),
 ):
     """Match two images (SAM by default, or a pretrained peer); keypoints and matches in original-image pixels."""
     from rich.table import Table
@@ -44,9 +63,13 @@ def match(
         raise ValueError(f"--save must end in .npz, .json or .h5, not '{save.suffix}'")
     if out is not None and not can_write_picture(out):  # before matching, not after
         raise ValueError(f"--out must be a picture (.png, .jpg), not '{out.suffix}'")
-    (img0, size0), (img1, size1) = decode_image(image0, grayscale=False), decode_image(image1, grayscale=False)
+    # decoded as `match-pairs` and Matcher.match(path) decode them (a colour decode's gray differs by a level in
+    # places, which moves keypoints): the same image gives the same matches everywhere; colour only for the picture
+    (img0, size0), (img1, size1) = decode_image(image0), decode_image(image1)
+    if matcher_name == "sam":
+        prepare_runtime(runtime, weights)
     matcher = Matcher(weights, max_keypoints, threshold, features, superpoint_weights=str(superpoint_weights) if superpoint_weights else None,
-                      matcher=matcher_name, detection_threshold=detection_threshold, dtype=dtype)
+                      matcher=matcher_name, detection_threshold=detection_threshold, dtype=dtype, runtime=runtime)
     result = matcher.match(img0, img1, resize, ransac, ransac_threshold, original_sizes=(size0, size1))
     for notice in result.notices:
         err_console.print(f"[yellow]notice:[/] {notice}")
@@ -60,7 +83,8 @@ def match(
         table.add_row(f"time {stage}", f"{ms:.0f} ms")
     console.print(table)
     if out:
-        save_image(out, draw_result(img0, img1, result, groups=groups and matcher.model is not None,
+        colour0, colour1 = decode_image(image0, grayscale=False)[0], decode_image(image1, grayscale=False)[0]
+        save_image(out, draw_result(colour0, colour1, result, groups=groups and matcher.model is not None,
                                     max_lines=None if draw_all else DRAWN_MATCHES))
         console.print(f"picture -> {out}")
     if save:

@@ -130,6 +130,23 @@ def test_keypoints_in_original_pixels(first_run):
     assert valid.mean() > 0.5 and (m0[valid] == np.nonzero(valid)[0]).mean() > 0.9
 
 
+def test_match_command_gives_the_match_pairs_result(scene, first_run, tmp_path):
+    """`samcli match` on one pair gives the keypoints and matches that `match-pairs` stored for it (the same gray
+    decoding, resizing and model): a user's single-pair check predicts the batch job."""
+    out, _ = first_run
+    r = CliRunner().invoke(app, ["match", str(scene["images"] / "graf1.png"), str(scene["images"] / "sub/graf3.png"),
+                                 "--weights", str(scene["weights"]), "--max-keypoints", str(K), "--resize", "800",
+                                 "--dtype", "float32", "--ransac", "none", "--save", str(tmp_path / "m.npz")])
+    assert r.exit_code == 0, r.output
+    m = np.load(tmp_path / "m.npz")
+    with h5py.File(out / "features.h5", "r") as f, h5py.File(out / "matches.h5", "r") as g:
+        np.testing.assert_array_equal(m["keypoints0"], f["graf1.png/keypoints"][()])
+        np.testing.assert_array_equal(m["keypoints1"], f["sub/graf3.png/keypoints"][()])
+        m0 = g["graf1.png/sub-graf3.png/matches0"][()]
+    stored = np.stack([np.nonzero(m0 >= 0)[0], m0[m0 >= 0]], 1)
+    np.testing.assert_array_equal(m["matches"], stored)
+
+
 def test_rerun_skips_and_resumes(scene, first_run, tmp_path):
     out, _ = first_run
     import shutil
