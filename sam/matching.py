@@ -111,22 +111,33 @@ class Matcher:
 
     def __init__(self, weights=None, max_keypoints: int = DEFAULT_MAX_KEYPOINTS, threshold: float | None = None, features: str | None = None,
                  device: str = "cpu", superpoint_weights: str | None = None, sinkhorn_iterations: int | None = None,
-                 matcher: str = "sam", detection_threshold: float | None = None, dtype: str | None = None):
+                 matcher: str = "sam", detection_threshold: float | None = None, dtype: str | None = None,
+                 runtime: str = "torch"):
         from .eval.baselines import build_matcher
+        from .onnx.runtime import check_runtime
 
         self.device = device
         self.matcher_name = matcher
         self.model = self.peer = None
         self.weights_meta: dict = {}  # of SAM weights: "features", "step", "recipe", ...
+        # runtime "onnx": SAM's graph on onnxruntime (sam.onnx.runtime.OnnxSAM, exported once into a cache), fp32
+        self.runtime = check_runtime(runtime)
         if matcher == "sam":
             self.weights = weights_path(weights)
-            self.model, self.weights_meta = load_sam(self.weights, device, match_threshold=threshold,
-                                                     sinkhorn_iterations=sinkhorn_iterations, inference_dtype=dtype)
+            if runtime == "onnx":
+                from .onnx.runtime import load_onnx_sam
+
+                self.model, self.weights_meta = load_onnx_sam(self.weights, threshold, sinkhorn_iterations, dtype, device)
+            else:
+                self.model, self.weights_meta = load_sam(self.weights, device, match_threshold=threshold,
+                                                         sinkhorn_iterations=sinkhorn_iterations, inference_dtype=dtype)
             trained_on = self.weights_meta["features"]
             input_dim = self.model.conf["input_dim"]
         else:
             if weights is not None:
                 raise ValueError(f"--weights is for --matcher sam, not '{matcher}'")
+            if runtime != "torch":
+                raise ValueError(f"--runtime {runtime} runs SAM only, not matcher '{matcher}'")
             self.weights = None
             self.peer = build_matcher(matcher, None, device, threshold)
             trained_on, input_dim = self.peer.features, self.peer.input_dim
@@ -184,9 +195,12 @@ class Matcher:
             out = self.peer(data)
             return {"matches0": out["matches0"][0].cpu().numpy(), "matching_scores0": out["matching_scores0"][0].cpu().numpy(),
                     "groups0": np.zeros(len(f0), np.int64), "groups1": np.zeros(len(f1), np.int64)}
-        out = self.model(data)
-        if match_threshold is not None:
-            out["matches0"], _, out["matching_scores0"], _ = filter_matches(out["log_assignment"], float(match_threshold))
+        if self.runtime == "onnx":  # θ is an input of the graph: the same assignment, filtered at this threshold
+            out = self.model(data, None if match_threshold is None else float(match_threshold))
+        else:
+            out = self.model(data)
+            if match_threshold is not None:
+                out["matches0"], _, out["matching_scores0"], _ = filter_matches(out["log_assignment"], float(match_threshold))
         return {k: out[k][0].cpu().numpy() for k in ("matches0", "matching_scores0", "groups0", "groups1")}
 
     def match(self, image0, image1, resize: int | None = None, ransac: str = "homography",

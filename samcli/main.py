@@ -36,6 +36,8 @@ app.command("bench")(bench.bench)
 app.command("release")(release.release)
 app.command("lightglue-start")(release.lightglue_start)
 app.command("app")(app_cli.app)
+from . import export as export_cli  # noqa: E402  (samcli export onnx)
+app.add_typer(export_cli.app, name="export")
 
 
 def main():

@@ -9,6 +9,7 @@ import typer
 from sam.defaults import DEFAULT_MAX_KEYPOINTS
 
 from .common import RESIZE_HELP, console, err_console, progress_bar, user_errors
+from .match import RUNTIME_HELP, prepare_runtime
 
 
 @user_errors
@@ -26,6 +27,7 @@ def match_pairs(
     superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights", help="superpoint_v1.pth, for SuperPoint models."),
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
     dtype: Optional[str] = typer.Option(None, "--dtype", help="SAM's network dtype: auto (default: bf16 where the CPU has AMX/AVX512-BF16) | float32 (the reference)."),
+    runtime: str = typer.Option("torch", "--runtime", help=RUNTIME_HELP),
 ):
     """Match every pair of a pairs file into hloc's features.h5 / matches.h5 (resumable)."""
     import torch
@@ -36,6 +38,13 @@ def match_pairs(
         device = "cuda" if torch.cuda.is_available() else "cpu"
     if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
         raise ValueError(f"--device must be auto, cpu or cuda, not '{device}'")
+    built = None
+    if runtime != "torch":  # SAM on onnxruntime (sam.onnx.runtime): this process builds the matcher, exported once
+        from sam.matching import Matcher
+
+        prepare_runtime(runtime, weights)
+        built = Matcher(weights, max_keypoints, threshold, superpoint_weights=str(superpoint_weights) if superpoint_weights else None,
+                        device=device, dtype=dtype, runtime=runtime)
     with progress_bar(transient=False) as bar:
         tasks = {}
 
@@ -44,7 +53,7 @@ def match_pairs(
                 tasks[stage] = bar.add_task(stage, total=total, info="")
             bar.update(tasks[stage], completed=done)
 
-        report = run(pairs, image_dir, features, matches, weights=weights, max_keypoints=max_keypoints,
+        report = run(pairs, image_dir, features, matches, built, weights=weights, max_keypoints=max_keypoints,
                      batch_size=batch_size, resize=resize, threshold=threshold,
                      superpoint_weights=str(superpoint_weights) if superpoint_weights else None, device=device,
                      progress=progress, dtype=dtype)
