@@ -5,7 +5,7 @@ import typer
 
 from . import ablation, app as app_cli, bench, match, match_pairs, prepare, release, train
 from . import eval as eval_cli
-from . import eval_compare, eval_pose
+from . import eval_compare, eval_image_pairs, eval_pose
 
 app = typer.Typer(help="SAM: scene-aware feature matching.", no_args_is_help=True, pretty_exceptions_enable=False)
 app.add_typer(prepare.app, name="prepare")
@@ -31,6 +31,7 @@ def _not_built(name: str):
 eval_cli.register(eval_app)  # homography, hpatches, efficiency
 eval_app.command("pose")(eval_pose.pose)
 eval_app.command("compare")(eval_compare.compare)
+eval_app.command("image-pairs")(eval_image_pairs.image_pairs)
 app.command("ablation")(ablation.ablation)
 app.command("bench")(bench.bench)
 app.command("release")(release.release)
