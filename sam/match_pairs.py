@@ -12,6 +12,11 @@ stages joined by those files (hloc style):
 
 Each stage commits its file copy-on-write (sam.io.hloc.H5Committer): a killed run leaves complete files behind
 and the next run goes on from the last commit.
+
+The matcher is SAM (the default) or a peer of sam.eval.baselines (pretrained LightGlue on ALIKED, the
+nearest-neighbour ratio test on SIFT, ...: `matcher_name`), one pair per call for a peer; every one of them returns
+mutual matches, so inverting a reverse pair is exact. With `ray` the extraction and matching stages run as Ray
+tasks (sam.distributed) and this process stays the one writer of both files: same files, same commits.
 """
 from __future__ import annotations
 
@@ -69,6 +74,39 @@ def match_batch(model, pairs: list[tuple[Features, Features]], device="cpu") -> 
             n0 = len(pairs[i][0])
             out[i] = (m0[b, :n0].astype(np.int64), s0[b, :n0].astype(np.float32))
     return out
+
+
+def match_feature_pairs(matcher, pairs: list[tuple[Features, Features]]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(matches0 [N0] int64, matching_scores0 [N0] float32) of each pair by `matcher` (sam.matching.Matcher):
+    SAM in one padded batch (match_batch), a peer one pair per call."""
+    if matcher.model is not None:
+        return match_batch(matcher.model, pairs, matcher.device)
+    out = []
+    for f0, f1 in pairs:
+        if len(f0) == 0 or len(f1) == 0:
+            out.append((np.full(len(f0), -1, np.int64), np.zeros(len(f0), np.float32)))
+        else:
+            pred = matcher.match_features(f0, f1)
+            out.append((np.asarray(pred["matches0"], np.int64).reshape(-1), np.asarray(pred["matching_scores0"], np.float32).reshape(-1)))
+    return out
+
+
+def matcher_input_dim(matcher) -> int | None:
+    """Descriptor size the matcher takes (None: any, the nearest-neighbour rules)."""
+    return matcher.model.conf["input_dim"] if matcher.model is not None else matcher.peer.input_dim
+
+
+def matcher_attrs(matcher) -> dict:
+    """matches.h5 root attributes naming what made the matches: SAM's weights and θ (as before peers existed),
+    or a peer's name and threshold (its weights are those of a pinned wheel) with weights 'none', so that SAM and
+    peer matches are never mixed in one file."""
+    if matcher.model is not None:
+        return {"sam_weights_sha256": file_sha256(matcher.weights),
+                "sam_match_threshold": float(matcher.model.conf["match_threshold"])}
+    info = matcher.peer.info
+    threshold = info.get("filter_threshold", info.get("ratio"))
+    return {"sam_matcher": matcher.matcher_name, "sam_weights_sha256": "none",
+            "sam_match_threshold": float(threshold) if threshold is not None else "none"}
 
 
 # ---------------------------------------------------------------- input checks
@@ -157,16 +195,14 @@ def plan_job(pairs: list, pairs_path, image_dir, features_path, matches_path, ma
     have, stale, dims = stored_features(features_path, names)
     need = [n for n in names if n not in have]
     _list_missing(need, image_dir, pairs_path)
-    if matcher.model is None:
-        raise ValueError("match-pairs runs SAM: the matcher has no SAM model")
-    input_dim = matcher.model.conf["input_dim"]
+    input_dim = matcher_input_dim(matcher)
     for dim, n in dims.items():
-        require_descriptor_dim(dim, input_dim, f"{features_path} (e.g. '{n}')", "the model",
-                               ": choose another --features path or delete it")
+        if input_dim is not None:
+            require_descriptor_dim(dim, input_dim, f"{features_path} (e.g. '{n}')", "the model",
+                                   ": choose another --features path or delete it")
     feature_attrs = {"sam_extractor": matcher.extractor.name, "sam_max_keypoints": int(matcher.extractor.max_keypoints),
                      "sam_resize": matcher.long_side(resize)}
-    match_attrs = {"sam_weights_sha256": file_sha256(matcher.weights),
-                   "sam_match_threshold": float(matcher.model.conf["match_threshold"]), **feature_attrs}
+    match_attrs = {**matcher_attrs(matcher), **feature_attrs}
     hloc.check_provenance(features_path, feature_attrs, "features", foreign_ok=True)
     hloc.check_provenance(matches_path, match_attrs, "matches", foreign_ok=True)
     done, from_stored, jobs, reverse_of = pairs_to_match(pairs, matches_path, have)
@@ -177,10 +213,27 @@ def plan_job(pairs: list, pairs_path, image_dir, features_path, matches_path, ma
 
 
 # ---------------------------------------------------------------- 2. extract
+def extract_image(matcher, path, resize) -> tuple[dict, bool]:
+    """(hloc datasets of the image at `path`, whether it was downscaled): the one extraction of an image, in this
+    process or in a Ray worker. ImageError for an unreadable image."""
+    notices: list = []
+    image, size = decode_image(path)  # huge images: decoded reduced, keypoints in original px
+    feats = matcher.extract(image, resize, notices, size)
+    input_dim = matcher_input_dim(matcher)
+    if len(feats) and input_dim is not None:
+        require_descriptor_dim(feats.descriptors.shape[1], input_dim, matcher.extractor.name, "the model")
+    return hloc.features_to_datasets(feats), bool(notices)
+
+
+def resized_notice(report: MatchPairsReport, resized: int) -> None:
+    if resized:
+        report.notices.append(f"{resized} image(s) larger than the matching size were downscaled for extraction "
+                              "(keypoints are stored in original pixels)")
+
+
 def extract_features(plan: JobPlan, matcher, resize, report: MatchPairsReport, progress: Progress,
                      commit_interval: float) -> None:
     """Features of every image in plan.need into features.h5 (committed as it goes, and on interruption)."""
-    input_dim = matcher.model.conf["input_dim"]
     fw = hloc.H5Committer(plan.features_path, plan.feature_attrs, interval=commit_interval)
     for n in plan.stale:
         fw.delete(n)
@@ -188,21 +241,15 @@ def extract_features(plan: JobPlan, matcher, resize, report: MatchPairsReport, p
     try:
         for i, n in enumerate(plan.need):
             check_cancelled()
-            notices: list = []
-            image, size = decode_image(plan.image_dir / n)  # huge images: decoded reduced, keypoints in original px
-            feats = matcher.extract(image, resize, notices, size)
-            resized += bool(notices)
-            if len(feats):
-                require_descriptor_dim(feats.descriptors.shape[1], input_dim, matcher.extractor.name, "the model")
-            fw.add(n, hloc.features_to_datasets(feats))
+            datasets, was_resized = extract_image(matcher, plan.image_dir / n, resize)
+            resized += was_resized
+            fw.add(n, datasets)
             report.extracted += 1
             progress("features", i + 1, len(plan.need))
             fw.maybe_commit()
     finally:
         fw.commit()
-    if resized:
-        report.notices.append(f"{resized} image(s) larger than the matching size were downscaled for extraction "
-                              "(keypoints are stored in original pixels)")
+    resized_notice(report, resized)
 
 
 # ---------------------------------------------------------------- 3. match
@@ -222,36 +269,55 @@ class FeatureCache:
         return feats
 
 
+def match_total(plan: JobPlan) -> int:
+    """Groups the match stage writes: the jobs, their listed reverses and the pairs inverted from stored ones."""
+    return len(plan.jobs) + sum(len(v) for v in plan.reverse_of.values()) + len(plan.from_stored)
+
+
+def add_inverted_from_stored(plan: JobPlan, mw: hloc.H5Committer, report: MatchPairsReport) -> int:
+    """plan.from_stored written as the inverse of their stored reverse; returns how many."""
+    if not plan.from_stored:
+        return 0
+    with hloc.open_h5(plan.matches_path) as fm:
+        for n0, n1 in plan.from_stored:
+            m1, s1 = hloc.read_match_group(fm, hloc.pair_name(n1, n0))
+            mw.add(hloc.pair_name(n0, n1), hloc.matches_to_datasets(*hloc.invert_matches(m1, s1, plan.have[n0])))
+            report.inverted += 1
+    return len(plan.from_stored)
+
+
+def add_job_matches(plan: JobPlan, mw: hloc.H5Committer, report: MatchPairsReport, job: tuple[str, str], n1: int,
+                    m0: np.ndarray, s0: np.ndarray) -> int:
+    """One job's matches and its listed reverses (inverted; `n1` keypoints in image 1); returns groups written."""
+    mw.add(hloc.pair_name(*job), hloc.matches_to_datasets(m0, s0))
+    report.matched += 1
+    written = 1
+    for r0, r1 in plan.reverse_of.get(job, []):
+        mw.add(hloc.pair_name(r0, r1), hloc.matches_to_datasets(*hloc.invert_matches(m0, s0, n1)))
+        report.inverted += 1
+        written += 1
+    return written
+
+
 def match_planned_pairs(plan: JobPlan, matcher, batch_size: int, report: MatchPairsReport, progress: Progress,
                         commit_interval: float, feature_cache: int) -> None:
     """Matches of plan.from_stored (inverted) and plan.jobs (B pairs per model call, with their reverses) into
     matches.h5 (committed as it goes, and on interruption)."""
     mw = hloc.H5Committer(plan.matches_path, plan.match_attrs, interval=commit_interval)
-    total = len(plan.jobs) + sum(len(v) for v in plan.reverse_of.values()) + len(plan.from_stored)
+    total = match_total(plan)
     written = 0
     try:
         with hloc.open_h5(plan.features_path) as ff:
             load = FeatureCache(ff, feature_cache)
             if plan.from_stored:
-                with hloc.open_h5(plan.matches_path) as fm:
-                    for n0, n1 in plan.from_stored:
-                        m1, s1 = hloc.read_match_group(fm, hloc.pair_name(n1, n0))
-                        mw.add(hloc.pair_name(n0, n1), hloc.matches_to_datasets(*hloc.invert_matches(m1, s1, plan.have[n0])))
-                        report.inverted += 1
-                        written += 1
+                written += add_inverted_from_stored(plan, mw, report)
                 progress("matching", written, total)
             for start in range(0, len(plan.jobs), batch_size):
                 check_cancelled()
                 chunk = plan.jobs[start:start + batch_size]
                 feats = [(load(n0), load(n1)) for n0, n1 in chunk]
-                for (n0, n1), (f0, f1), (m0, s0) in zip(chunk, feats, match_batch(matcher.model, feats, matcher.device)):
-                    mw.add(hloc.pair_name(n0, n1), hloc.matches_to_datasets(m0, s0))
-                    report.matched += 1
-                    written += 1
-                    for r0, r1 in plan.reverse_of.get((n0, n1), []):
-                        mw.add(hloc.pair_name(r0, r1), hloc.matches_to_datasets(*hloc.invert_matches(m0, s0, len(f1))))
-                        report.inverted += 1
-                        written += 1
+                for job, (f0, f1), (m0, s0) in zip(chunk, feats, match_feature_pairs(matcher, feats)):
+                    written += add_job_matches(plan, mw, report, job, len(f1), m0, s0)
                 progress("matching", written, total)
                 mw.maybe_commit()
     finally:
@@ -261,31 +327,58 @@ def match_planned_pairs(plan: JobPlan, matcher, batch_size: int, report: MatchPa
 # ---------------------------------------------------------------- the job
 def match_pairs(pairs_path, image_dir, features_path, matches_path, matcher=None, *, weights=None,
                 max_keypoints: int = DEFAULT_MAX_KEYPOINTS, batch_size: int | None = None, resize: int | None = None,
-                threshold: float | None = None,
+                threshold: float | None = None, matcher_name: str = "sam", features: str | None = None,
                 superpoint_weights: str | None = None, device: str = "cpu", progress: Progress | None = None,
-                commit_interval: float = 30.0, feature_cache: int = 256, dtype: str | None = None) -> MatchPairsReport:
+                commit_interval: float = 30.0, feature_cache: int = 256, dtype: str | None = None,
+                ray: str | None = None, ray_workers: int | None = None, ray_threads: int = 1) -> MatchPairsReport:
     """Features and matches of every pair in `pairs_path` into hloc h5 files, resuming a previous run.
 
-    `matcher` (a sam.matching.Matcher) is built from weights / max_keypoints / threshold / superpoint_weights /
+    `matcher` (a sam.matching.Matcher) is built from weights / max_keypoints / threshold / matcher_name (sam, or a
+    peer: lightglue, nn-ratio, ...) / features (default: what the matcher was trained on) / superpoint_weights /
     device / dtype (the network's: auto, or float32 for the reference numerics) when not given. `batch_size` pairs
     per model call, by default 1 on a CPU (one pair already keeps the cores busy, batching only adds padding:
     README, Performance) and 8 on CUDA. Raises FileNotFoundError / ValueError (one line) for bad input before
     writing anything.
+
+    `ray` (local | auto | a cluster address; sam.distributed): extraction and matching run as Ray tasks,
+    `ray_workers` at a time with `ray_threads` torch threads each, and this process writes the same files.
     """
     t = time.perf_counter()
     report = MatchPairsReport()
     progress = progress or (lambda stage, done, total: None)
+    if ray is not None:
+        from .distributed import require_ray
+
+        require_ray()  # before any model is built: one line saying how to install it
     if batch_size is None:
         batch_size = 1 if str(matcher.device if matcher is not None else device).startswith("cpu") else 8
     if batch_size < 1:
         raise ValueError(f"batch size must be >= 1, not {batch_size}")
     pairs = read_job_input(pairs_path, image_dir, features_path, matches_path)
+    spec = None
     if matcher is None:
-        matcher = Matcher(weights, max_keypoints, threshold, superpoint_weights=superpoint_weights, device=device, dtype=dtype)
+        spec = dict(weights=weights, max_keypoints=max_keypoints, threshold=threshold, features=features,
+                    superpoint_weights=superpoint_weights, device=device, dtype=dtype, matcher=matcher_name)
+        matcher = Matcher(**spec)
     plan = plan_job(pairs, pairs_path, image_dir, features_path, matches_path, matcher, resize, report)
     report.seconds["check"] = time.perf_counter() - t
     for path in (plan.features_path, plan.matches_path):
         remove_stale_temporaries(path)
+    if ray is not None:
+        from .distributed import RayJob
+
+        if spec is None:
+            raise ValueError("ray builds the matcher on each worker from its settings: pass weights, max_keypoints, "
+                             "... instead of a built matcher")
+        with RayJob(ray, ray_workers, ray_threads, spec) as job:
+            report.seconds["ray_start"] = job.start_seconds
+            t = time.perf_counter()
+            job.extract_features(plan, resize, report, progress, commit_interval)
+            report.seconds["features"] = time.perf_counter() - t
+            t = time.perf_counter()
+            job.match_planned_pairs(plan, batch_size, report, progress, commit_interval, feature_cache)
+            report.seconds["matching"] = time.perf_counter() - t
+        return report
     t = time.perf_counter()
     extract_features(plan, matcher, resize, report, progress, commit_interval)
     report.seconds["features"] = time.perf_counter() - t

@@ -6,12 +6,15 @@ import typer
 from . import ablation, app as app_cli, bench, match, match_pairs, prepare, release, train
 from . import eval as eval_cli
 from . import eval_compare, eval_image_pairs, eval_pose
+from . import pairs as pairs_cli, reconstruct
 
 app = typer.Typer(help="SAM: scene-aware feature matching.", no_args_is_help=True, pretty_exceptions_enable=False)
 app.add_typer(prepare.app, name="prepare")
 app.command("train")(train.train)
 app.command("match")(match.match)
 app.command("match-pairs")(match_pairs.match_pairs)
+app.command("pairs")(pairs_cli.pairs)
+app.command("reconstruct")(reconstruct.reconstruct)
 
 eval_app = typer.Typer(help="Evaluate matchers: homography, hpatches, pose, efficiency; compare reports.", no_args_is_help=True)
 app.add_typer(eval_app, name="eval")

@@ -10,6 +10,7 @@ from sam.defaults import DEFAULT_MAX_KEYPOINTS
 
 from .common import RESIZE_HELP, console, err_console, progress_bar, user_errors
 from .match import RUNTIME_HELP, prepare_runtime
+from .reconstruct import RAY_HELP, RAY_THREADS_HELP, RAY_WORKERS_HELP
 
 
 @user_errors
@@ -28,6 +29,9 @@ def match_pairs(
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
     dtype: Optional[str] = typer.Option(None, "--dtype", help="SAM's network dtype: auto (default: bf16 where the CPU has AMX/AVX512-BF16) | float32 (the reference)."),
     runtime: str = typer.Option("torch", "--runtime", help=RUNTIME_HELP),
+    ray: Optional[str] = typer.Option(None, "--ray", help=RAY_HELP),
+    ray_workers: Optional[int] = typer.Option(None, "--ray-workers", min=1, help=RAY_WORKERS_HELP),
+    ray_threads: int = typer.Option(1, "--ray-threads", min=1, help=RAY_THREADS_HELP),
 ):
     """Match every pair of a pairs file into hloc's features.h5 / matches.h5 (resumable)."""
     import torch
@@ -56,7 +60,7 @@ def match_pairs(
         report = run(pairs, image_dir, features, matches, built, weights=weights, max_keypoints=max_keypoints,
                      batch_size=batch_size, resize=resize, threshold=threshold,
                      superpoint_weights=str(superpoint_weights) if superpoint_weights else None, device=device,
-                     progress=progress, dtype=dtype)
+                     progress=progress, dtype=dtype, ray=ray, ray_workers=ray_workers, ray_threads=ray_threads)
     for notice in report.notices:
         err_console.print(f"[yellow]notice:[/] {notice}")
     console.print(f"{report.pairs} pairs: {report.matched} matched, {report.inverted} from their reverse, "
