@@ -206,13 +206,16 @@ def capture_pairs(
     seed: int = typer.Option(0, "--seed"),
     strength: str = typer.Option("hard", "--strength", help="moderate (roll ±20°, tilt ±15°, zoom 0.7-1.4x) | "
                                  "hard (roll ±45°, tilt ±30°, zoom 0.5-2x); photometry milder for moderate."),
+    size: Optional[Tuple[int, int]] = typer.Option(None, "--size", help="Both images' width and height (default: one "
+                                                   "of the camera sizes, 1024x768 to 1600x1200, drawn per pair); "
+                                                   "e.g. 640 480 for images the matchers upsample."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a set already in OUT (only once the new one is complete)."),
 ):
     """Image pairs as a camera sees them (turned, tilted, zoomed; exposure, blur, noise, JPEG), with the true
     homographies, for `samcli eval image-pairs`."""
     from sam.data.capture import capture_config, write_capture_set
 
-    cfg = capture_config(strength)
+    cfg = capture_config(strength, **({"sizes": (tuple(size),)} if size else {}))
     with progress_bar() as bar:
         task = bar.add_task(f"capture pairs · {strength}", total=num_pairs, info="")
         report = write_capture_set(images, out, num_pairs, seed, strength, cfg, overwrite, progress=lambda: bar.advance(task))
