@@ -10,6 +10,18 @@ from .common import console, err_console, user_errors
 
 app = typer.Typer(help="Export SAM to other runtimes.", no_args_is_help=True)
 
+
+def require_onnx_or_exit(*modules: str) -> None:
+    """The ONNX packages, or one line 'error: ... not installed: pip install 'sam-matcher[onnx]'' and exit 1 (printed
+    without rich markup, which would eat the '[onnx]')."""
+    from sam.onnx.export import OnnxUnavailable, require_onnx
+
+    try:
+        require_onnx(*modules)
+    except OnnxUnavailable as e:
+        err_console.print(f"error: {e}", markup=False, highlight=False, soft_wrap=True)
+        raise typer.Exit(1) from None
+
 FEATURES_HELP = ("Also export the weights' feature extractor (aliked, or superpoint with --superpoint-weights) to this "
                  "ONNX file: gray image [1, 1, H, W] in [0, 1] -> keypoints, scores, descriptors as extract() gives "
                  "them. RootSIFT (sam_sift) is OpenCV's, not a network: no graph.")
@@ -29,9 +41,9 @@ def onnx(
     """The matcher graph with Sinkhorn, mutual check, θ and point pruning inside; config, features and the weights'
     SHA-256 in the metadata (sam.config, sam.features, sam.weights_sha256)."""
     from sam.io.weights import weights_path
-    from sam.onnx.export import export_sam, require_onnx
+    from sam.onnx.export import export_sam
 
-    require_onnx("onnx", "onnxscript")
+    require_onnx_or_exit("onnx", "onnxscript")
     if out.suffix.lower() != ".onnx":
         raise ValueError(f"--out must end in .onnx, not '{out.suffix}'")
     if features_out is not None and features_out.suffix.lower() != ".onnx":

@@ -15,18 +15,23 @@ RUNTIME_HELP = ("SAM's runtime: torch (default) | onnx (the exported graph on on
 
 
 def prepare_runtime(runtime: str, weights) -> None:
-    """--runtime onnx: refuse bad values / a missing onnxruntime in one line, and export the weights into the cache
+    """--runtime onnx: refuse bad values / missing ONNX packages in one line, and export the weights into the cache
     (minutes, once) with a line saying so, before the matcher is built."""
     from sam.onnx.runtime import cached_model, cached_path, check_runtime
 
-    check_runtime(runtime)
-    if runtime == "onnx":
-        from sam.io.weights import weights_path
+    if runtime != "onnx":
+        check_runtime(runtime)
+        return
+    from sam.io.weights import weights_path
 
-        path = weights_path(weights)
-        if not cached_path(path).is_file():
-            err_console.print(f"[dim]onnx:[/] exporting {path.name} to {cached_path(path)} (once)", highlight=False)
-            cached_model(path)
+    from .export import require_onnx_or_exit
+
+    require_onnx_or_exit("onnxruntime")
+    path = weights_path(weights)
+    if not cached_path(path).is_file():
+        require_onnx_or_exit("onnx", "onnxscript")
+        err_console.print(f"[dim]onnx:[/] exporting {path.name} to {cached_path(path)} (once)", highlight=False)
+        cached_model(path)
 
 
 @user_errors

@@ -196,17 +196,137 @@ def test_metadata_names_config_features_and_weights(exported, tmp_path):
     assert ("gather" in meta["point_pruning"]) == (name == "pruning")
 
 
-def test_export_records_the_weights_sha256(tmp_path):
-    from eval_fixtures import tiny_weights
-    from sam.io.weights import file_sha256
-
-    w = tiny_weights(tmp_path / "w.safetensors", n_layers=1, sinkhorn_iterations=3)
-    export_sam(w, tmp_path / "w.onnx")
-    meta = read_metadata(tmp_path / "w.onnx")
-    assert meta["weights_sha256"] == file_sha256(w)
-    assert json.loads(meta["config"])["sinkhorn_iterations"] == 3
-
-
 def test_example_inputs_fit_the_graph():
     model = tiny_model("sift")
     assert len(example_inputs(model)) == len(graph.input_names(model.conf))
+
+
+# ----------------------------------------------------------------------- Matcher and the CLI, --runtime onnx
+@pytest.fixture(scope="module")
+def onnx_cache(tmp_path_factory):
+    mp = pytest.MonkeyPatch()
+    path = tmp_path_factory.mktemp("onnx_cache")
+    mp.setenv("SAM_ONNX_CACHE", str(path))
+    yield path
+    mp.undo()
+
+
+@pytest.fixture(scope="module")
+def tiny_rootsift(tmp_path_factory, onnx_cache):
+    """A tiny RootSIFT SAM near NN matching, two small images (graf1, turned), and its export made once into the cache."""
+    import cv2
+    from eval_fixtures import ASSETS, tiny_weights
+
+    from sam.onnx.runtime import cached_model
+
+    root = tmp_path_factory.mktemp("tiny_rootsift")
+    w = tiny_weights(root / "tiny.safetensors", nn_init=True, alpha_init=400.0, noise=0.01, sinkhorn_iterations=5)
+    img = cv2.resize(cv2.imread(str(ASSETS / "graf1.png"), cv2.IMREAD_GRAYSCALE), (320, 256), interpolation=cv2.INTER_AREA)
+    turned = cv2.warpAffine(img, cv2.getRotationMatrix2D((160, 128), 4, 1.03), (320, 256), borderValue=128)
+    images = [root / "a.png", root / "b.png"]  # graf1 and graf1 turned 4 degrees: the tiny model finds matches
+    cv2.imwrite(str(images[0]), img)
+    cv2.imwrite(str(images[1]), turned)
+    cached_model(w)
+    return w, images
+
+
+def test_matcher_runtime_onnx_equals_torch_fp32(tiny_rootsift):
+    from sam.matching import Matcher
+
+    w, (p0, p1) = tiny_rootsift
+    torch_m, onnx_m = Matcher(w, 300, dtype="float32"), Matcher(w, 300, runtime="onnx")
+    a, b = torch_m.match(p0, p1), onnx_m.match(p0, p1)
+    assert (a.matches0 >= 0).sum() > 20
+    assert np.array_equal(a.matches0, b.matches0) and np.array_equal(a.groups0, b.groups0)
+    assert np.array_equal(a.groups1, b.groups1) and np.allclose(a.matching_scores0, b.matching_scores0, atol=1e-5)
+    f0, f1 = torch_m.extract(torch_m_image(p0)), torch_m.extract(torch_m_image(p1))
+    strict_t, strict_o = torch_m.match_features(f0, f1, 0.6), onnx_m.match_features(f0, f1, 0.6)
+    assert np.array_equal(strict_t["matches0"], strict_o["matches0"])
+
+
+def torch_m_image(path):
+    from sam.io.images import decode_image
+
+    return decode_image(path)[0]
+
+
+def test_runtime_settings_are_refused_in_one_line(tiny_rootsift):
+    from sam.matching import Matcher
+
+    w, _ = tiny_rootsift
+    with pytest.raises(ValueError, match="runtime must be one of torch, onnx"):
+        Matcher(w, 100, runtime="tensorrt")
+    with pytest.raises(ValueError, match="runs float32"):
+        Matcher(w, 100, runtime="onnx", dtype="bfloat16")
+    with pytest.raises(ValueError, match="on the CPU"):
+        Matcher(w, 100, runtime="onnx", device="cuda")
+    with pytest.raises(ValueError, match="runs SAM only"):
+        Matcher(None, 100, matcher="nn-mutual", features="rootsift", runtime="onnx")
+
+
+def _cli(args):
+    from typer.testing import CliRunner
+
+    from samcli.main import app
+
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def test_cli_match_runtime_onnx_writes_torch_fp32s_file(tiny_rootsift, tmp_path):
+    w, (p0, p1) = tiny_rootsift
+    for runtime in ("torch", "onnx"):
+        res = _cli(["match", p0, p1, "--weights", w, "--max-keypoints", 300, "--dtype", "float32", "--runtime", runtime,
+                    "--save", tmp_path / f"{runtime}.npz"])
+        assert res.exit_code == 0, res.output
+    a, b = np.load(tmp_path / "torch.npz"), np.load(tmp_path / "onnx.npz")
+    for k in ("keypoints0", "matches0", "matches", "groups0", "groups1"):
+        assert np.array_equal(a[k], b[k]), k
+    assert np.allclose(a["scores"], b["scores"], atol=1e-5)
+
+
+def test_cli_match_pairs_runtime_onnx_writes_torch_fp32s_files(tiny_rootsift, tmp_path):
+    import h5py
+
+    w, (p0, p1) = tiny_rootsift
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text(f"{p0.name} {p1.name}\n{p1.name} {p0.name}\n{p0.name} {p0.name}\n")
+    for runtime in ("torch", "onnx"):
+        res = _cli(["match-pairs", pairs, "--image-dir", p0.parent, "--features", tmp_path / f"f_{runtime}.h5",
+                    "--matches", tmp_path / f"m_{runtime}.h5", "--weights", w, "--max-keypoints", 300, "--dtype",
+                    "float32", "--runtime", runtime])
+        assert res.exit_code == 0, res.output
+    with h5py.File(tmp_path / "m_torch.h5") as a, h5py.File(tmp_path / "m_onnx.h5") as b:
+        names = []
+        a.visit(lambda n: names.append(n) if isinstance(a[n], h5py.Dataset) else None)
+        assert names
+        for n in names:
+            assert np.allclose(a[n][()], b[n][()], atol=1e-5), n
+        assert dict(a.attrs) == dict(b.attrs)
+
+
+def test_cli_bad_runtime_and_missing_onnxruntime_are_one_line(tiny_rootsift, monkeypatch):
+    import importlib.util
+
+    w, (p0, p1) = tiny_rootsift
+    res = _cli(["match", p0, p1, "--weights", w, "--runtime", "tensorrt"])
+    assert res.exit_code == 1 and "runtime must be one of torch, onnx" in res.output
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "onnxruntime" else real(name, *a))
+    res = _cli(["match", p0, p1, "--weights", w, "--runtime", "onnx"])
+    assert res.exit_code == 1 and "pip install 'sam-matcher[onnx]'" in res.output
+    assert len([line for line in res.output.splitlines() if line.strip()]) == 1
+
+
+def test_cli_export_onnx_writes_metadata_and_refuses_bad_paths(tiny_rootsift, tmp_path):
+    from sam.io.weights import file_sha256
+
+    w, _ = tiny_rootsift
+    res = _cli(["export", "onnx", "--weights", w, "--out", tmp_path / "sam.txt"])
+    assert res.exit_code == 1 and "--out must end in .onnx" in res.output
+    res = _cli(["export", "onnx", "--weights", w, "--out", tmp_path / "sam.onnx", "--features-out", tmp_path / "f.onnx"])
+    assert res.exit_code == 1 and "no ONNX graph" in res.output  # RootSIFT is OpenCV's
+    res = _cli(["export", "onnx", "--weights", w, "--out", tmp_path / "sam.onnx"])
+    assert res.exit_code == 0, res.output
+    meta = read_metadata(tmp_path / "sam.onnx")
+    assert meta["weights_sha256"] == file_sha256(w) and meta["features"] == "rootsift"
+    assert json.loads(meta["config"])["sinkhorn_iterations"] == 5

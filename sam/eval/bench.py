@@ -39,7 +39,11 @@ KEYPOINTS = (512, 1024, 2048, 4096)
 # sam: inference_dtype auto (bf16 where the CPU has AMX/AVX512-BF16); sam_fp32: the fp32 reference numerics;
 # sam_ref: SAM with the reference (training) code path; lightglue: pretrained LightGlue-ALIKED, adaptive depth
 # and width as its package ships it; lightglue_full: every layer on every point.
-MATCHERS = ("sam", "sam_fp32", "superglue", "sam_ref", "lightglue", "lightglue_full")
+MATCHERS = ("sam", "sam_fp32", "superglue", "sam_ref", "lightglue", "lightglue_full", "sam_onnx", "sam_onnx_int8")
+# runtimes of `--runtime`: torch keeps the SAM rows asked for; onnx adds SAM's exported graph on onnxruntime, fp32
+# (sam_onnx) and with int8 dynamic quantization of its weights (sam_onnx_int8, onnxruntime.quantization)
+RUNTIMES = ("torch", "onnx")
+ONNX_MATCHERS = ("sam_onnx", "sam_onnx_int8")
 INPUTS = ("structured", "graf")
 RESULT_TAG = "SAM_BENCH_RESULT "
 ASSETS = Path(__file__).resolve().parents[2] / "assets"
@@ -97,6 +101,76 @@ class _PeerTimed(torch.nn.Module):
         return self.lg({"image0": strip(data["image0"]), "image1": strip(data["image1"])})
 
 
+class _OnnxTimed:
+    """SAM on onnxruntime (sam.onnx.runtime.OnnxSAM, fp32 or int8-quantized weights) for the timing loop; `session`
+    is onnxruntime's, for its profiler."""
+
+    def __init__(self, weights, int8: bool, threads: int | None, input_dim: int | None = None):
+        from ..onnx.runtime import OnnxSAM, cached_model, quantized_model
+
+        if weights is None:  # the random paper-config SAM, saved once into the ONNX cache to be exported there
+            weights = _random_sam_weights(input_dim)
+        path = cached_model(weights)
+        self.model = OnnxSAM(quantized_model(path) if int8 else path, threads=threads)
+        self.conf, self.session = self.model.conf, self.model.session
+
+    def __call__(self, data):
+        return self.model(data)
+
+    def eval(self):
+        return self
+
+
+def _random_sam_weights(input_dim: int | None):
+    from ..io.weights import save_weights
+    from ..model import SAM
+    from ..onnx.runtime import cache_dir
+
+    path = cache_dir() / f"random_paper_sam_{input_dim or 256}.safetensors"
+    if not path.is_file():
+        torch.manual_seed(0)
+        save_weights(SAM(**({"input_dim": input_dim} if input_dim else {})), path, {"features": "none"})
+    return path
+
+
+def expand_runtimes(matchers, runtimes) -> list[str]:
+    """The matcher rows of `--matchers` for `--runtime` (comma lists): torch keeps SAM's PyTorch rows, onnx adds
+    sam_onnx and sam_onnx_int8 after them (once); rows of other matchers are kept either way."""
+    runtimes = [r for r in runtimes if r]
+    for r in runtimes:
+        if r not in RUNTIMES:
+            raise ValueError(f"unknown runtime '{r}': choose from {', '.join(RUNTIMES)}")
+    torch_sam = ("sam", "sam_fp32", "sam_ref")
+    out = [m for m in matchers if "torch" in runtimes or m not in torch_sam]
+    if "onnx" in runtimes:
+        at = max([i + 1 for i, m in enumerate(out) if m in torch_sam] or [0])
+        out[at:at] = [m for m in ONNX_MATCHERS if m not in out]
+    return out
+
+
+def onnx_profile(timed, data: dict, prefix: str, top: int = 8) -> list[dict]:
+    """onnxruntime's profiler on two calls of an _OnnxTimed (a second session on its file, profiling on) -> [{"op":
+    node type, "ms": time per call, "share": of all nodes' time}] of the `top` node types."""
+    import copy
+
+    from ..onnx.runtime import session
+
+    profiled = copy.copy(timed.model)
+    profiled.session = session(timed.model.path, torch.get_num_threads(), profile=prefix)
+    profiled(data)
+    profiled(data)
+    trace = Path(profiled.session.end_profiling())
+    per_op: dict = {}
+    for e in json.loads(trace.read_text()):
+        if e.get("cat") == "Node" and e.get("name", "").endswith("_kernel_time"):
+            op = e.get("args", {}).get("op_name", "?")
+            per_op[op] = per_op.get(op, 0.0) + e.get("dur", 0) / 2000.0  # us over two calls -> ms per call
+    trace.unlink(missing_ok=True)
+    total = sum(per_op.values()) or 1.0
+    rows = sorted(({"op": k, "ms": v, "share": v / total} for k, v in per_op.items()), key=lambda r: -r["ms"])
+    return rows[:top]
+
+
 def build_matcher(name: str, seed: int = 0, weights=None, input_dim: int | None = None):
     """The paper-config SAM (sam_fp32: float32 network; sam_ref: with fast_inference off and log-space
     Sinkhorn, i.e. the code path training uses), the SuperGlue-style reference, or pretrained LightGlue-ALIKED
@@ -115,6 +189,8 @@ def build_matcher(name: str, seed: int = 0, weights=None, input_dim: int | None 
         return SAM(**ref, **({"input_dim": input_dim} if input_dim else {})).eval()
     if name in ("lightglue", "lightglue_full"):
         return _PeerTimed(adaptive=name == "lightglue").eval()
+    if name in ONNX_MATCHERS:
+        return _OnnxTimed(weights, name == "sam_onnx_int8", torch.get_num_threads(), input_dim)
     if name == "superglue":
         from .superglue_ref import SuperGlueReference
 
@@ -163,7 +239,7 @@ def _maxrss_bytes() -> int:
 
 
 def measure_matcher(name: str, num_keypoints: int, repeats: int, warmup: int, flops: bool = True, weights=None,
-                    inputs: str = "structured") -> dict:
+                    inputs: str = "structured", profile: bool = False) -> dict:
     """One matcher at one size, in this process (call it in a fresh one for a clean peak memory).
     inputs: structured (synthetic, `structured_pair`) or graf (real ALIKED keypoints, `graf_pair`)."""
     if inputs == "graf":
@@ -181,6 +257,15 @@ def measure_matcher(name: str, num_keypoints: int, repeats: int, warmup: int, fl
     row = {"matcher": name, "keypoints": num_keypoints, "median_ms": 1000 * med, "min_ms": 1000 * min(times),
            "cpu_ms": 1000 * cpu, "repeats": repeats, "matches": int((out["matches0"] >= 0).sum()),
            "peak_rss_mb": rss_after / 2 ** 20, "forward_peak_mb": (rss_after - rss_before) / 2 ** 20}
+    if name in ONNX_MATCHERS:  # agreement with PyTorch fp32 on the same input; FLOPs are torch's counter: not here
+        reference = build_matcher("sam_fp32", weights=weights, input_dim=data["image0"]["descriptors"].shape[-1])
+        with torch.inference_mode():
+            ref = reference(data)["matches0"]
+        row["agreement_with_torch_fp32"] = float((ref == out["matches0"]).float().mean())
+        row["torch_fp32_matches"] = int((ref >= 0).sum())
+        if profile:
+            row["onnx_profile"] = onnx_profile(model, data, str(Path(tempfile.gettempdir()) / f"sam_ort_{os.getpid()}"))
+        flops = False
     if flops:
         row["gflop"] = count_flops(model, data) / 1e9
         row["gflops_per_s"] = row["gflop"] / med
@@ -292,7 +377,7 @@ def _worker(task: dict) -> dict:
     kind = task["kind"]
     if kind == "matcher":
         return measure_matcher(task["matcher"], task["keypoints"], task["repeats"], task["warmup"], task.get("flops", True),
-                               task.get("weights"), task.get("inputs", "structured"))
+                               task.get("weights"), task.get("inputs", "structured"), task.get("profile", False))
     if kind == "batching":
         return measure_batching(task["keypoints"], task["batch"], task["repeats"], task["warmup"], task.get("weights"))
     if kind == "sinkhorn":
@@ -317,7 +402,8 @@ def machine_info() -> dict:
 
 def run_bench(keypoints=KEYPOINTS, matchers=("sam", "superglue"), repeats: int = 5, warmup: int = 1, threads: int | None = None,
               batch: int = 8, batch_keypoints: int = 512, e2e_keypoints: int | None = 2048, flops: bool = True,
-              sinkhorn: bool = True, weights=None, progress=None, inputs: str = "structured") -> dict:
+              sinkhorn: bool = True, weights=None, progress=None, inputs: str = "structured", runtimes=("torch",),
+              onnx_profile: bool = False) -> dict:
     """The whole benchmark; `progress(text)` is called before each step. Returns a JSON-able report.
     `weights`: time this SAM safetensors instead of the random paper-config SAM. `inputs`: every matcher on
     the same synthetic pairs (structured) or on the same ALIKED keypoints of graf1/graf3 (graf)."""
@@ -328,9 +414,14 @@ def run_bench(keypoints=KEYPOINTS, matchers=("sam", "superglue"), repeats: int =
     for n in keypoints:
         if int(n) < 1:
             raise ValueError(f"keypoint counts must be positive, not {n}")
+    matchers = expand_runtimes(list(matchers), list(runtimes))
     for m in matchers:
         if m not in MATCHERS:
             raise ValueError(f"unknown matcher '{m}': choose from {', '.join(MATCHERS)}")
+    if any(m in ONNX_MATCHERS for m in matchers):
+        from ..onnx.runtime import check_runtime
+
+        check_runtime("onnx")
     if weights:  # a file or a shipped model's name, resolved once for the subprocesses
         from ..io.weights import weights_path
 
@@ -351,8 +442,8 @@ def run_bench(keypoints=KEYPOINTS, matchers=("sam", "superglue"), repeats: int =
             say(f"{m} at {n} keypoints")
             row = _run_worker({"kind": "matcher", "matcher": m, "keypoints": int(n), "repeats": repeats,
                                "warmup": warmup, "flops": flops, "weights": weights if m.startswith("sam") else None,
-                               "inputs": inputs if m != "superglue" else "structured"}, threads)
-            if flops:
+                               "inputs": inputs if m != "superglue" else "structured", "profile": onnx_profile}, threads)
+            if flops and "gflop" in row:
                 row["gemm_fraction"] = row["gflops_per_s"] * 1e9 / gemm
                 row["gemm_fraction_cpu"] = row["gflop"] / (row["cpu_ms"] / 1000) * 1e9 / gemm_cpu
                 if gemm_bf16:
@@ -394,6 +485,7 @@ def format_report(report: dict) -> str:
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     names = {"sam": "SAM (dtype auto)", "sam_fp32": "SAM (fp32)", "superglue": "SuperGlue-style ref.",
              "sam_ref": "SAM, reference path", "lightglue": "LightGlue-ALIKED (adaptive, pretrained)",
+             "sam_onnx": "SAM on onnxruntime (fp32)", "sam_onnx_int8": "SAM on onnxruntime (int8 dynamic)",
              "lightglue_full": "LightGlue-ALIKED (full depth, pretrained)"}
     for r in report["rows"]:
         fl = (f"{r['gflop']:.1f} | {r['gflops_per_s']:.0f} | {100 * r['gemm_fraction']:.0f}% | "
@@ -402,6 +494,25 @@ def format_report(report: dict) -> str:
         lines.append(f"| {names.get(r['matcher'], r['matcher'])} | {r['keypoints']} | {r['median_ms']:.0f} | "
                      f"{r.get('cpu_ms', float('nan')):.0f} | {r['matches']} | "
                      f"{fl} | {r['peak_rss_mb']:.0f} | {r['forward_peak_mb']:.0f} |")
+    onnx_rows = [r for r in report["rows"] if "agreement_with_torch_fp32" in r]
+    if onnx_rows:
+        lines += ["", "SAM on onnxruntime against PyTorch fp32 on the same input: matches0 equal per keypoint "
+                  "(SAM, fp32: the matches PyTorch fp32 finds).", "",
+                  "| runtime | keypoints | median ms | matches | PyTorch fp32 matches | same matches0 |", "|---|---|---|---|---|---|"]
+        for r in onnx_rows:
+            lines.append(f"| {names.get(r['matcher'], r['matcher'])} | {r['keypoints']} | {r['median_ms']:.0f} | "
+                         f"{r['matches']} | {r['torch_fp32_matches']} | {100 * r['agreement_with_torch_fp32']:.2f} % |")
+        lg = {r["keypoints"]: r["median_ms"] for r in report["rows"] if r["matcher"] == "lightglue"}
+        if lg:
+            lines += ["", "Time over adaptive LightGlue's on the same keypoints (the goal of issue #46: <= 0.5):", "",
+                      "| matcher | " + " | ".join(str(k) for k in sorted(lg)) + " |", "|---|" + "---|" * len(lg)]
+            for m in dict.fromkeys(r["matcher"] for r in report["rows"] if r["matcher"].startswith("sam")):
+                t = {r["keypoints"]: r["median_ms"] for r in report["rows"] if r["matcher"] == m}
+                lines.append(f"| {names.get(m, m)} | " + " | ".join(f"{t[k] / lg[k]:.2f}" if k in t else "-" for k in sorted(lg)) + " |")
+        for r in onnx_rows:
+            if r.get("onnx_profile"):
+                top = ", ".join(f"{p['op']} {p['ms']:.0f} ms ({100 * p['share']:.0f}%)" for p in r["onnx_profile"])
+                lines.append(f"onnxruntime profile, {names.get(r['matcher'], r['matcher'])} at {r['keypoints']}: {top}.")
     sk = report.get("sinkhorn")
     if sk:
         lines += ["", "Sinkhorn alone, 100 iterations, scores with a trained matcher's spread "

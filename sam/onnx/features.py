@@ -31,6 +31,12 @@ def check_exportable(features: str, superpoint_weights=None) -> None:
         raise ValueError("exporting SuperPoint needs --superpoint-weights PATH (the MagicLeap superpoint_v1.pth)")
 
 
+def descending(scores: torch.Tensor) -> torch.Tensor:
+    """The stable descending argsort of `scores` [K] as a top-k of all K (ONNX TopK puts the lower index first among
+    equal values: the order of a stable sort; the exporter has no stable sort)."""
+    return scores.topk(scores.shape[0]).indices
+
+
 def capped_top(scores: torch.Tensor, cap: int) -> torch.Tensor:
     """Indices of the (at most) `cap` largest of `scores` [K], strongest first, for any K >= 0: top-k over the scores
     padded with -inf to `cap` entries, the padding dropped."""
@@ -56,7 +62,7 @@ def aliked_candidates(score_map: torch.Tensor, radius: int, top_k: int, scores_t
     mean = score_map.reshape(-1).mean()
     if scores_th > 0:
         mask = nms > scores_th
-        mask = torch.where(mask.any(), mask, nms > mean)
+        mask = mask | (~mask.any() & (nms > mean))  # none above the threshold: above the mean (no Where on bool)
     else:
         mask = nms > mean
     indices = mask.nonzero()[:, 0]
@@ -77,7 +83,8 @@ def soft_argmax(score_map: torch.Tensor, indices: torch.Tensor, radius: int, tem
     hw_grid = torch.stack(torch.meshgrid([x, x], indexing="ij")).view(2, -1).t()[:, [1, 0]].to(score_map)
     patches = F.unfold(score_map, kernel_size=k, padding=radius)[0].t()
     patch_scores = patches.index_select(0, indices)
-    xy_nms = torch.stack([indices % w, torch.div(indices, w, rounding_mode="trunc")], dim=1)
+    row = torch.div(indices, w, rounding_mode="floor")
+    xy_nms = torch.stack([indices - row * w, row], dim=1)  # (x, y); `%` by the dynamic width does not export
     max_v = patch_scores.max(dim=1).values[:, None]
     x_exp = ((patch_scores - max_v) / temperature).exp()
     xy_residual = x_exp @ hw_grid / x_exp.sum(dim=1)[:, None]
@@ -149,7 +156,7 @@ class AlikedGraph(nn.Module):
         feature_map, score_map = self.net.extract_dense_map(image.expand(1, 3, h, w))
         indices = aliked_candidates(score_map, ex.nms_radius, ex.top_k, ex.detection_threshold, ex.n_limit)
         kpts, scores = soft_argmax(score_map, indices, ex.nms_radius, SOFT_ARGMAX_TEMPERATURE)
-        order = torch.argsort(scores, descending=True, stable=True)
+        order = descending(scores)
         kn, scores = kpts[order], scores[order]
         desc = sddh_descriptors(self.net.desc_head, feature_map, kn)
         return (kn + 1) / 2 * _size_minus_one(image), scores, desc
@@ -167,9 +174,10 @@ def superpoint_candidates(scores: torch.Tensor, threshold: float, border: int, m
     flat = valid.reshape(-1).nonzero()[:, 0]
     s = scores.reshape(-1).index_select(0, flat)
     cap = max_keypoints if max_keypoints > 0 else H * W
-    order = capped_top(s, cap) if max_keypoints > 0 else s.argsort(descending=True)
+    order = capped_top(s, cap) if max_keypoints > 0 else descending(s)
     flat, s = flat.index_select(0, order), s.index_select(0, order)
-    kpts = torch.stack([flat % W, torch.div(flat, W, rounding_mode="floor")], -1).to(scores.dtype)
+    row = torch.div(flat, W, rounding_mode="floor")
+    kpts = torch.stack([flat - row * W, row], -1).to(scores.dtype)
     return kpts, s
 
 

@@ -100,6 +100,17 @@ def group_tokens(grouping, f: torch.Tensor, g: torch.Tensor, mask: torch.Tensor 
     return g, soft.transpose(1, 2)
 
 
+def rotary_angles(rotary, kn: torch.Tensor, shape: torch.Tensor | None):
+    """RotaryPositions.forward for the image tokens alone -> (cos, sin) [B, 1, M, D]; each angle repeated for its
+    channel pair by a stack (onnxruntime refuses the reshape with -1 that repeat_interleave exports as at M = 0)."""
+    phi = rotary.Wr(kn)
+    if rotary.scale_ori is not None:
+        phi = phi + rotary.scale_ori(shape)
+    B, M, half = phi.shape
+    phi = torch.stack([phi, phi], -1).reshape(B, M, 2 * half)[:, None]
+    return phi.cos(), phi.sin()
+
+
 def count(t: torch.Tensor) -> torch.Tensor:
     """The length of a 1-d tensor as a 0-d int64 tensor (0 for an empty one): a shape the graph computes."""
     return torch.ones_like(t).sum()
@@ -268,8 +279,7 @@ class GraphSAM(nn.Module):
         kn = normalize_keypoints(kpts, size, c["keypoint_norm"])
         shape = keypoint_shape(scales, oris, size, c["keypoint_norm"]) if c["scale_ori"] else None
         f = sam.posenc(sam.input_proj(desc), kn, scores, None, shape)
-        rope = None if sam.rotary is None else sam.rotary(kn, 0, shape)
-        return f, rope
+        return f, None if sam.rotary is None else rotary_angles(sam.rotary, kn, shape)
 
     def _network(self, inputs: tuple):
         """scores [1, M, N], group probabilities of both images, kept masks (None without pruning)."""

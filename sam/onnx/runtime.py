@@ -59,6 +59,22 @@ def cached_model(weights, sinkhorn_iterations: int | None = None, progress=None)
     return path
 
 
+def quantized_model(path) -> Path:
+    """The int8 dynamic quantization (onnxruntime.quantization.quantize_dynamic: weights of MatMul / Gemm int8,
+    activations quantized per call) of the ONNX file `path`, made once next to it (`<stem>-int8.onnx`)."""
+    from ..io.atomic import atomic_output
+
+    require_onnx("onnxruntime", "onnx")
+    path = Path(path)
+    out = path.with_name(path.stem + "-int8.onnx")
+    if not out.is_file():
+        from onnxruntime.quantization import QuantType, quantize_dynamic
+
+        with atomic_output(out) as tmp:
+            quantize_dynamic(str(path), str(tmp), weight_type=QuantType.QInt8)
+    return out
+
+
 def session(path, threads: int | None = None, profile: str | None = None, optimized_path: str | None = None):
     """An onnxruntime CPU session of `path` (all graph optimisations; `threads` intra-op threads, default
     onnxruntime's; `profile`: a file prefix for onnxruntime's profiler)."""
@@ -164,5 +180,5 @@ def load_onnx_sam(weights, match_threshold=None, sinkhorn_iterations=None, dtype
     return OnnxSAM(path, match_threshold, threads), meta
 
 
-__all__ = ["RUNTIMES", "OnnxSAM", "cache_dir", "cached_model", "cached_path", "check_runtime", "load_onnx_sam", "session",
+__all__ = ["RUNTIMES", "OnnxSAM", "cache_dir", "cached_model", "cached_path", "quantized_model", "check_runtime", "load_onnx_sam", "session",
            "ONNX_INSTALL_HINT"]
