@@ -10,7 +10,7 @@ What runs around the network reproduces the reference pipeline, LightGlue's `ALI
 was trained on (tests/test_aliked_reference.py compares both on three images):
 
 - Detection (`detection="reference"`, the default): the reference's DKD, `simple_nms` + threshold + soft-argmax
-  (`reference_nms`, `reference_candidates`, `soft_argmax_keypoints` below). kornia's own DKD
+  (`simple_nms` of sam.features.base, `reference_candidates`, `soft_argmax_keypoints` below). kornia's own DKD
   (`detection="kornia"`) keeps only the strict local maxima of the score map; the reference also keeps tied
   maxima and, in two more rounds, the positions that become the maximum of their window once the windows around
   the maxima already kept are zeroed, so kornia keeps about a tenth fewer keypoints (graf1 at 800 x 640: 1,363
@@ -26,7 +26,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .base import Features, NetworkExtractor, image_key, to_gray
+from .base import Features, NetworkExtractor, image_key, simple_nms, to_gray
 from .wheels import load_wheel_state
 
 MODELS = ("aliked-n16", "aliked-t16", "aliked-n32", "aliked-n16rot")
@@ -93,33 +93,16 @@ def resized_image(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
 # code's `simple_nms` and `DKD.forward` (sub_pixel=True, no image_size) step by step.
 # ---------------------------------------------------------------------------------------------------------------
 
-def reference_nms(scores: torch.Tensor, nms_radius: int) -> torch.Tensor:
-    """The reference's `simple_nms` of a [B, 1, H, W] map: the maxima of their (2r+1)^2 window (ties included),
-    plus two rounds of the maxima of what is left once the windows of those already kept are zeroed; the score
-    there, 0 elsewhere."""
-    def max_pool(x):
-        return F.max_pool2d(x, kernel_size=nms_radius * 2 + 1, stride=1, padding=nms_radius)
-
-    zeros = torch.zeros_like(scores)
-    max_mask = scores == max_pool(scores)
-    for _ in range(2):
-        supp_mask = max_pool(max_mask.float()) > 0
-        supp_scores = torch.where(supp_mask, zeros, scores)
-        new_max_mask = supp_scores == max_pool(supp_scores)
-        max_mask = max_mask | (new_max_mask & (~supp_mask))
-    return torch.where(max_mask, scores, zeros)
-
-
 def reference_candidates(score_map: torch.Tensor, radius: int, top_k: int, scores_th: float,
                          n_limit: int) -> torch.Tensor:
     """Flat indices (into H*W) of the keypoints the reference DKD keeps in a [1, 1, H, W] score map, in its order.
 
-    After `reference_nms`, the `radius` outermost rows and columns are zeroed. top_k > 0: the top_k largest of that
+    After `simple_nms` (sam.features.base), the `radius` outermost rows and columns are zeroed. top_k > 0: the top_k largest of that
     map (zeros too, when there are fewer maxima). Else threshold mode: the positions above `scores_th` (> 0), or
     when none is, above the map's mean score (also the rule for scores_th <= 0), in raster order; more than
     `n_limit` of them: the n_limit of highest score, strongest first."""
     scores = score_map.detach()
-    nms = reference_nms(scores, radius)
+    nms = simple_nms(scores, radius)
     nms[:, :, :radius, :] = 0
     nms[:, :, :, :radius] = 0
     nms[:, :, -radius:, :] = 0

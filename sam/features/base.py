@@ -2,8 +2,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # for annotations only: the functions import torch where they use it, as the rest of this module
+    import torch
 
 
 def require_descriptor_dim(dim, expected, source: str, consumer: str, hint: str = "") -> None:
@@ -207,3 +211,26 @@ def batch_input(feats: list[Features], device="cpu", mask: bool = True) -> dict:
 def pair_input(f0: Features, f1: Features, device="cpu") -> dict:
     """The matcher input {"image0", "image1"} of one pair: `batch_input` of B = 1 without a mask (nothing is padded)."""
     return {"image0": batch_input([f0], device, mask=False), "image1": batch_input([f1], device, mask=False)}
+
+
+def simple_nms(scores: torch.Tensor, radius: int) -> torch.Tensor:
+    """Non-maximum suppression in a (2r+1)^2 window, the max-pool version of SuperGlue and of the reference ALIKED
+    (the same code in both): the maxima of their window, ties included, plus two rounds of the maxima of what is
+    left once the windows of those kept are zeroed. scores [B, H, W] or [B, 1, H, W] -> same, the rest set to 0."""
+    import torch
+    import torch.nn.functional as F
+
+    if radius <= 0:
+        return scores
+
+    def max_pool(x):
+        return F.max_pool2d(x, kernel_size=2 * radius + 1, stride=1, padding=radius)
+
+    zeros = torch.zeros_like(scores)
+    max_mask = scores == max_pool(scores)
+    for _ in range(2):
+        supp_mask = max_pool(max_mask.float()) > 0
+        supp_scores = torch.where(supp_mask, zeros, scores)
+        new_max_mask = supp_scores == max_pool(supp_scores)
+        max_mask = max_mask | (new_max_mask & ~supp_mask)
+    return torch.where(max_mask, scores, zeros)

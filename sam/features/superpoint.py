@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .base import Features, NetworkExtractor, image_key
+from .base import Features, NetworkExtractor, image_key, simple_nms
 from ..io.weights import torch_load_tensors
 
 CELL = 8           # output stride of the encoder
@@ -59,25 +59,6 @@ def dense_scores(semi: torch.Tensor) -> torch.Tensor:
     B, _, Hc, Wc = semi.shape
     prob = semi.softmax(1)[:, :-1]
     return prob.reshape(B, CELL, CELL, Hc, Wc).permute(0, 3, 1, 4, 2).reshape(B, Hc * CELL, Wc * CELL)
-
-
-def simple_nms(scores: torch.Tensor, radius: int) -> torch.Tensor:
-    """Non-maximum suppression in a (2r+1)^2 window (SuperGlue's max-pool version). scores [B, H, W] -> same,
-    with every non-maximum set to 0."""
-    if radius <= 0:
-        return scores
-
-    def max_pool(x):
-        return F.max_pool2d(x, kernel_size=2 * radius + 1, stride=1, padding=radius)
-
-    zeros = torch.zeros_like(scores)
-    max_mask = scores == max_pool(scores)
-    for _ in range(2):
-        supp_mask = max_pool(max_mask.float()) > 0
-        supp_scores = torch.where(supp_mask, zeros, scores)
-        new_max_mask = supp_scores == max_pool(supp_scores)
-        max_mask = max_mask | (new_max_mask & ~supp_mask)
-    return torch.where(max_mask, scores, zeros)
 
 
 def select_keypoints(scores: torch.Tensor, threshold: float, border: int, max_keypoints: int):

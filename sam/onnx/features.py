@@ -49,9 +49,9 @@ def aliked_candidates(score_map: torch.Tensor, radius: int, top_k: int, scores_t
     """sam.features.aliked.reference_candidates as a graph: flat indices of the kept positions of a [1, 1, H, W] map
     (the same set; ordered strongest first here, the eager order is raster in threshold mode, which the extractor's
     final sort by score removes)."""
-    from ..features.aliked import reference_nms
+    from ..features.base import simple_nms
 
-    nms = reference_nms(score_map, radius)
+    nms = simple_nms(score_map, radius)
     _, _, H, W = nms.shape
     ys = torch.arange(H, device=nms.device)[:, None]
     xs = torch.arange(W, device=nms.device)[None, :]
