@@ -39,6 +39,7 @@ from .io import hloc
 # no square brackets: the CLI prints errors through rich, which would take "[distributed]" for markup
 INSTALL_HINT = "--ray needs Ray, which is not installed: pip install ray (or install sam-matcher with its 'distributed' extra)"
 FAULT_ENV = "SAM_RAY_KILL_WORKER"
+NICENESS_ENV = "RAY_worker_niceness"  # Ray's own setting, read by the raylet ray.init starts
 STAGES = ("features", "matching")
 MAX_RETRIES = 3            # Ray reruns a task whose worker died this many times
 IMAGES_PER_SHARD = 8       # at most; fewer when that leaves a worker idle
@@ -197,7 +198,17 @@ class RayJob:
             quiet = dict(log_to_driver=False, logging_level="ERROR")
             if self.address == "local":
                 n = self.workers or max(1, (os.cpu_count() or 1) // self.threads)
-                ray.init(num_cpus=n * self.threads, include_dashboard=False, **quiet)
+                # Ray runs its workers at nice 15; on a machine shared with other work they then get a sliver of
+                # the CPUs (2 workers measured no faster than 1, docs/pipeline.md). This cluster exists only for
+                # this job, whose driver mostly waits: its workers run at normal priority (the variable, when set,
+                # wins)
+                saved = os.environ.get(NICENESS_ENV)
+                os.environ.setdefault(NICENESS_ENV, "0")
+                try:
+                    ray.init(num_cpus=n * self.threads, include_dashboard=False, **quiet)
+                finally:
+                    if saved is None:
+                        os.environ.pop(NICENESS_ENV, None)
             else:
                 try:
                     ray.init(address=self.address, **quiet)

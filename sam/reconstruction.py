@@ -214,6 +214,8 @@ def run_mapping(db_path: Path, image_dir: Path, sparse_dir: Path, total: int, se
                                               options=mapper_options(seed, min_model_size),
                                               next_image_callback=next_image)
         recs = sorted(models.values(), key=lambda r: (-r.num_reg_images(), -r.num_points3D()))
+        if progress:
+            progress("mapping", recs[0].num_reg_images() if recs else 0, total)
         staged = Path(tmp) / "sparse"
         for k, rec in enumerate(recs):
             (staged / str(k)).mkdir(parents=True)

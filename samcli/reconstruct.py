@@ -14,7 +14,7 @@ from .common import RESIZE_HELP, console, err_console, progress_bar, user_errors
 from .pairs import LOOP_HELP, MATCHED_HELP, MODE_HELP, WINDOW_HELP, stage_progress
 
 RAY_HELP = ("Spread extraction and matching over Ray: local (a cluster on this machine), auto (the running "
-            "cluster) or its address. Needs pip install 'sam-matcher[distributed]'.")
+            "cluster) or its address. Needs Ray: pip install ray (sam-matcher's 'distributed' extra).")
 RAY_WORKERS_HELP = "Ray tasks at once (default: local, the CPU count / --ray-threads; a cluster, its CPUs / --ray-threads)."
 RAY_THREADS_HELP = "torch threads of each Ray task (and the CPUs it asks Ray for)."
 

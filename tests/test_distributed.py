@@ -145,6 +145,30 @@ def test_cli_ray(scene, cluster, tmp_path):
     assert "7 pairs: 6 matched, 1 from their reverse, 0 already" in r.stdout
 
 
+def test_reconstruct_on_ray_with_a_peer(cluster, tmp_path):
+    """`samcli reconstruct --ray` with the ratio test on RootSIFT (a peer matcher on the workers): a model, and the
+    same features and matches as the one-process run."""
+    from sam.data.synthetic_scene import make_scene
+
+    make_scene(tmp_path / "scene", views=5, size=(400, 300), textures="procedural", seed=1)
+    images = tmp_path / "scene" / "synthetic" / "dense0" / "imgs"
+    args = ["--matcher", "nn-ratio", "--features", "rootsift", "--max-keypoints", "512", "--camera-mode", "single",
+            "--device", "cpu"]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        r = CliRunner().invoke(app, ["reconstruct", str(images), str(tmp_path / "one"), *args])
+    finally:
+        torch.set_num_threads(threads)
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(app, ["reconstruct", str(images), str(tmp_path / "ray"), *args, "--ray", "local",
+                                 "--ray-workers", "2"])
+    assert r.exit_code == 0, r.output
+    assert "on Ray (local)" in r.stderr and "images registered" in r.stdout
+    assert_same_files(tmp_path / "one", tmp_path / "ray")
+    assert (tmp_path / "ray" / "sparse" / "0" / "images.bin").is_file()
+
+
 def test_without_ray_one_line(scene, tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError, as where it is not installed
     for command in (["match-pairs", str(scene["pairs"]), "--image-dir", str(scene["images"]), "--features",

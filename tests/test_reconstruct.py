@@ -62,8 +62,8 @@ def test_files_and_model(scene, first):
     assert set(summary["seconds"]) == {"pairs", "matching", "database", "verification", "mapping"}
     assert summary["features"] == "rootsift" and summary["matcher"] == "nn-ratio"
     # against the true poses: the ratio test on this small scene with repeated textures (each box wears one
-    # texture) lands 2-6 degrees off, by COLMAP's thread timing (docs/pipeline.md: SAM is ten times closer); a
-    # broken pipeline (keypoints in the wrong pixels, pairs mixed up) is tens of degrees off or registers nothing
+    # texture) lands 2-6 degrees off, by COLMAP's thread timing (SAM-ALIKED: 0.1, docs/pipeline.md);
+    # a broken pipeline (keypoints in the wrong pixels, pairs mixed up) is tens of degrees off or registers nothing
     errors = pose_errors(rec, scene["poses"])
     assert errors["registered"] >= VIEWS - 1
     assert errors["rotation_deg"]["median"] < 10 and errors["translation"]["median_pct_extent"] < 10, errors

@@ -107,7 +107,7 @@ def main(argv=None) -> int:
     for (la, a), (lb, b) in combinations(runs, 2):
         if all((o / n).is_file() for o in (a, b) for n in ("features.h5", "matches.h5")):
             ra, rb = next(r for r in rows if r["label"] == la), next(r for r in rows if r["label"] == lb)
-            if ra["matcher"] == rb["matcher"] and ra["pairs"] == rb["pairs"]:
+            if (ra["matcher"], ra["features"], ra["pairs"]) == (rb["matcher"], rb["features"], rb["pairs"]):
                 same = same_h5(a / "features.h5", b / "features.h5") and same_h5(a / "matches.h5", b / "matches.h5")
                 print(f"\n{la} and {lb}: features.h5 and matches.h5 {'bit-identical' if same else 'differ'}")
     if args.json:
