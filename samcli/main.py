@@ -6,7 +6,7 @@ import typer
 from . import ablation, app as app_cli, bench, match, match_pairs, prepare, release, train
 from . import eval as eval_cli
 from . import eval_compare, eval_image_pairs, eval_pose
-from . import pairs as pairs_cli, reconstruct
+from . import export as export_cli, pairs as pairs_cli, reconstruct
 
 app = typer.Typer(help="SAM: scene-aware feature matching.", no_args_is_help=True, pretty_exceptions_enable=False)
 app.add_typer(prepare.app, name="prepare")
@@ -20,17 +20,6 @@ eval_app = typer.Typer(help="Evaluate matchers: homography, hpatches, pose, effi
 app.add_typer(eval_app, name="eval")
 
 
-def _not_built(name: str):
-    def command():
-        """Not built yet."""
-        from .common import fail
-
-        fail(f"'samcli {name}' is not built yet")
-
-    command.__doc__ = f"(not built yet) {name}"
-    return command
-
-
 eval_cli.register(eval_app)  # homography, hpatches, efficiency
 eval_app.command("pose")(eval_pose.pose)
 eval_app.command("compare")(eval_compare.compare)
@@ -40,8 +29,7 @@ app.command("bench")(bench.bench)
 app.command("release")(release.release)
 app.command("lightglue-start")(release.lightglue_start)
 app.command("app")(app_cli.app)
-from . import export as export_cli  # noqa: E402  (samcli export onnx)
-app.add_typer(export_cli.app, name="export")
+app.add_typer(export_cli.app, name="export")  # samcli export onnx
 
 
 def main():
