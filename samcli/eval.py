@@ -35,6 +35,17 @@ def _notices(report: dict):
         err_console.print(f"[yellow]notice:[/] {n}")
 
 
+def homography_table(title: str, reports: list):
+    """One row per report of homography kind (eval homography, eval image-pairs): corner-error AUC@1/3/5/10 px,
+    precision, recall, F1, matches per pair."""
+    table = compact_table(title, ("Matcher", "AUC@1", "AUC@3", "AUC@5", "AUC@10", "Prec.", "Recall", "F1", "m/pair"), 1)
+    for r in reports:
+        s = r["summary"]
+        table.add_row(_label(r), *[_fmt(s.get(f"auc@{t}px")) for t in (1, 3, 5, 10)],
+                      _fmt(s["precision"]), _fmt(s["recall"]), _fmt(s["f1"]), _fmt(s["matches_per_pair"], 1))
+    return table
+
+
 def _label(report: dict) -> str:
     w = (report.get("matcher_info") or {}).get("weights")
     return report["matcher"] + (f" ({Path(w).stem})" if w else "")
@@ -87,14 +98,8 @@ def homography(
                                      predictions=predictions or out.with_suffix(".matches.h5"))
     _notices(report)
     save_report(report, out)
-    table = compact_table(f"Homography estimation · {data.name} · {report['summary']['pairs']} pairs · "
-                   f"corner-error AUC at t px, P / R / F1 at {threshold:g} px (%)",
-                   ("Matcher", "AUC@1", "AUC@3", "AUC@5", "AUC@10", "Prec.", "Recall", "F1", "m/pair"), 1)
-    for r in others + [report]:
-        s = r["summary"]
-        table.add_row(_label(r), *[_fmt(s.get(f"auc@{t}px")) for t in (1, 3, 5, 10)],
-                      _fmt(s["precision"]), _fmt(s["recall"]), _fmt(s["f1"]), _fmt(s["matches_per_pair"], 1))
-    console.print(table)
+    console.print(homography_table(f"Homography estimation · {data.name} · {report['summary']['pairs']} pairs · "
+                                   f"corner-error AUC at t px, P / R / F1 at {threshold:g} px (%)", others + [report]))
     console.print(f"report -> {out}")
 
 

@@ -43,7 +43,7 @@ def image_pairs(
     from sam.eval.report import load_report, save_report
     from sam.matching import Matcher
 
-    from .eval import _fmt, _label, _notices, compact_table
+    from .eval import _notices, homography_table
 
     others = []
     for p in compare:
@@ -72,13 +72,7 @@ def image_pairs(
     _notices(report)
     save_report(report, out)
     info = report["matcher_info"]
-    table = compact_table(f"Image pairs · {data.name} · {report['summary']['pairs']} pairs · {info['extractor']} "
-                          f"≤{info['max_keypoints']} at {info['resize']} px · MAGSAC++ corner-error AUC, "
-                          f"P / R / F1 at {match_px:g} px (%)",
-                          ("Matcher", "AUC@1", "AUC@3", "AUC@5", "AUC@10", "Prec.", "Recall", "F1", "m/pair"), 1)
-    for r in others + [report]:
-        s = r["summary"]
-        table.add_row(_label(r), *[_fmt(s.get(f"auc@{t}px")) for t in (1, 3, 5, 10)],
-                      _fmt(s["precision"]), _fmt(s["recall"]), _fmt(s["f1"]), _fmt(s["matches_per_pair"], 1))
-    console.print(table)
+    console.print(homography_table(f"Image pairs · {data.name} · {report['summary']['pairs']} pairs · {info['extractor']} "
+                                   f"≤{info['max_keypoints']} at {info['resize']} px · MAGSAC++ corner-error AUC, "
+                                   f"P / R / F1 at {match_px:g} px (%)", others + [report]))
     console.print(f"report -> {out} ({report['time_s']:.0f} s)")
