@@ -17,7 +17,7 @@ data:
   val_pairs: 200
   mask_padding: true
 train:
-  init_weights: weights/previous/sam_aliked_r3.safetensors  # the release these fine-tunes started from
+  init_weights: weights/previous/sam_aliked_r3.safetensors  # the release these fine-tunes started from: git show 35e5404:weights/previous/sam_aliked_r3.safetensors > weights/previous/sam_aliked_r3.safetensors
   epochs: 10
   schedule_steps: 4000
   batch_size: 8

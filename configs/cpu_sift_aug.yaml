@@ -24,7 +24,7 @@ data:
     keep_keypoints: [0.7, 1.0]
     flip: 0.5
 train:
-  init_weights: weights/previous/sam_sift_r1.safetensors  # the release this fine-tune started from (the stage-1/2 average)
+  init_weights: weights/previous/sam_sift_r1.safetensors  # the release this fine-tune started from (the stage-1/2 average): git show 35e5404:weights/previous/sam_sift_r1.safetensors > weights/previous/sam_sift_r1.safetensors
   epochs: 10
   schedule_steps: 2000
   batch_size: 8

@@ -153,15 +153,13 @@ def test_copied_heads_give_lightglues_confidences():
 def test_release_with_width_confidence_adds_lightglues_heads_and_refuses_other_models(tmp_path):
     """`samcli release --width-confidence` on a LightGlue start (`samcli lightglue-start`): LightGlue-ALIKED's heads
     copied, every other tensor kept; on weights whose transformer is not LightGlue's one line and no file."""
-    from pathlib import Path
-
     from typer.testing import CliRunner
 
+    from sam.io.weights import save_weights
     from sam.model import load_sam
     from sam.peers import load_lightglue
     from samcli.main import app
 
-    root = Path(__file__).resolve().parents[1]
     start = tmp_path / "start.safetensors"
     r = CliRunner().invoke(app, ["lightglue-start", "--dustbin", "7", "--out", str(start)])
     assert r.exit_code == 0, r.output
@@ -178,7 +176,9 @@ def test_release_with_width_confidence_adds_lightglues_heads_and_refuses_other_m
     assert torch.equal(model.adaptive.matchability[3].weight, lg["log_assignment.3.matchability.weight"])
     assert torch.equal(model.adaptive.token_confidence[7].bias, lg["token_confidence.7.token.0.bias"])
     assert all(torch.equal(v, model.state_dict()[k]) for k, v in before.items())
-    r = CliRunner().invoke(app, ["release", str(root / "weights" / "previous" / "sam_sift_r2.safetensors"), "--out",
+    own = tmp_path / "own.safetensors"  # SAM's own transformer (the CPU recipe's shape), not a LightGlue start
+    save_weights(SAM(input_dim=128, descriptor_dim=128, n_layers=4, num_heads=4), own, {"features": "rootsift"})
+    r = CliRunner().invoke(app, ["release", str(own), "--out",
                                  str(tmp_path / "no.safetensors"), "--width-confidence", "0.99", *release])
     assert r.exit_code == 1 and "Traceback" not in r.output
     lines = r.stderr.strip().splitlines()

@@ -1,7 +1,7 @@
 """Pair augmentation at training time: new inputs from stored pairs, at no extraction cost.
 
 A fixed pair file is seen many times, and the matcher memorises it and its pair order: the release trained without
-these (weights/previous/sam_aliked_r3) scores F1 87 on pairs it trained on, 66 on fresh draws of the same photos and
+these (SAM-ALIKED r3) scores F1 87 on pairs it trained on, 66 on fresh draws of the same photos and
 47 on validation pairs with the images exchanged (LightGlue: 85, 77, 72; README "Pair augmentation"). Each transform
 keeps the ground truth exact:
 - swap: image 0 and image 1 exchange roles (the model's MLPs for image 0 and image 1 differ, and `prepare` always
