@@ -11,9 +11,9 @@ import numpy as np
 import torch
 
 from .defaults import DEFAULT_MAX_KEYPOINTS
-from .features import Features, build_extractor, to_gray
+from .features import Features, build_extractor, extract_at_long_side, to_gray
 from .features.base import pair_input, require_descriptor_dim
-from .io.images import decode_image, resize_long_side
+from .io.images import decode_image
 from .io.weights import weights_path
 from .model import load_sam
 from .robust import find_fundamental, find_homography
@@ -176,15 +176,12 @@ class Matcher:
             size = self.extractor.matching_size(w, h, long_side, upsample)
             if (size != (w, h) or (W, H) != (w, h)) and notices is not None and not resize:
                 notices.append(f"image of {W}x{H} resized to {size[0]}x{size[1]} for matching")
-            feats = self.extractor.extract_for_matching(gray, long_side, upsample)
-            return feats if (W, H) == (w, h) else feats.scaled(W / w, H / h, (W, H))
-        small, scale = resize_long_side(gray, long_side)
-        if (scale != 1.0 or (W, H) != (w, h)) and notices is not None and not resize:
-            notices.append(f"image of {W}x{H} resized to {small.shape[1]}x{small.shape[0]} for matching")
-        feats = self.extractor.extract(small)
-        if scale == 1.0 and (W, H) == (w, h):
-            return feats
-        return feats.scaled(W / w / scale, H / h / scale, (W, H))
+        else:
+            upsample, scale = None, min(1.0, long_side / max(h, w))  # resize_long_side's size, for the notice
+            if (scale != 1.0 or (W, H) != (w, h)) and notices is not None and not resize:
+                notices.append(f"image of {W}x{H} resized to {max(1, round(w * scale))}x{max(1, round(h * scale))} for matching")
+        feats = extract_at_long_side(self.extractor, gray, long_side, upsample)
+        return feats if (W, H) == (w, h) else feats.scaled(W / w, H / h, (W, H))
 
     @torch.inference_mode()
     def match_features(self, f0: Features, f1: Features, match_threshold: float | None = None) -> dict:

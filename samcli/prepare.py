@@ -36,6 +36,7 @@ def homography(
     exclude_from: List[Path] = typer.Option([], "--exclude-from", help="Skip the photos (and their variants) of these pair files, e.g. train.h5."),
     store_images: bool = typer.Option(False, "--store-images", help="Also store both grayscale views."),
     superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights"),
+    as_matched: bool = typer.Option(False, "--as-matched", help="Extract features as `samcli match` does (ALIKED: long side 1024, smaller images upsampled), not at the views' own size."),
     overwrite: bool = typer.Option(False, "--overwrite"),
 ):
     """Synthesise homography pairs (paper section 4.2) with features and ground truth, into h5."""
@@ -55,7 +56,8 @@ def homography(
         task = bar.add_task("pairs", total=num_pairs, info="")
         report = prepare_homography(images, out, num_pairs, num_keypoints, features, seed, workers, val_fraction,
                                     val_out, cfg, store_images, overwrite, str(superpoint_weights) if superpoint_weights else None,
-                                    min_texture, split_seed, only_val, exclude_from, progress=lambda: bar.advance(task))
+                                    min_texture, split_seed, only_val, exclude_from, progress=lambda: bar.advance(task),
+                                    as_matched=as_matched)
     if report["unreadable"]:
         err_console.print(f"[yellow]warning:[/] skipped {len(report['unreadable'])} unreadable images")
     if report["textureless"]:
@@ -83,6 +85,7 @@ def megadepth(
     num_keypoints: int = typer.Option(1024, "--num-keypoints", min=1, help="Keypoints per image of --features-cache."),
     long_side: int = typer.Option(960, "--long-side", min=0, help="Image long side of --features-cache (0: original)."),
     superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights"),
+    as_matched: bool = typer.Option(False, "--as-matched", help="Extract features as `samcli match` does (ALIKED: long side 1024, smaller images upsampled), not at --long-side itself."),
     overwrite: bool = typer.Option(False, "--overwrite"),
 ):
     """Index of MegaDepth pairs: scene info (D2-Net .npz or COLMAP sparse model + depth .h5), overlap-binned pairs."""
@@ -117,7 +120,8 @@ def megadepth(
         with progress_bar() as bar:
             task = bar.add_task("features", total=report["images"], info="")
             cache = cache_features(out, features_cache, root, long_side or None, num_keypoints, features,
-                                   str(superpoint_weights) if superpoint_weights else None, progress=lambda: bar.advance(task))
+                                   str(superpoint_weights) if superpoint_weights else None, progress=lambda: bar.advance(task),
+                                   as_matched=as_matched)
         console.print(f"features of {cache['images'] - len(cache['failed'])} images -> {features_cache}")
 
 

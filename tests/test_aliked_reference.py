@@ -135,3 +135,36 @@ def test_kornia_detection_without_upsampling_is_the_previous_extractor(grays):
     kpts = out.keypoints.numpy()
     assert len(feats) == len(kpts)
     assert np.linalg.norm(feats.keypoints[:, None] - kpts[None], axis=2).min(1).max() < 1e-4
+
+
+def test_training_extraction_as_matched_is_the_matchers_own(grays, tmp_path):
+    """`build_extractor(as_matched=True)` (prepare --as-matched) gives what the Matcher extracts, padded to the
+    pair file's count with score-0 points; the pair file records how its features were extracted."""
+    import cv2
+    import h5py
+
+    from sam.data.homography import HomographyConfig
+    from sam.data.prepare import write_pairs
+    from sam.features import build_extractor
+    from sam.matching import Matcher
+
+    gray = grays["box"]
+    matched = Matcher(matcher="nn-mutual", features="aliked", max_keypoints=256).extract(gray)
+    feats = build_extractor("aliked", 256, as_matched=True).extract(gray, pad_to=300)
+    assert len(matched) == 256 and len(feats) == 300 and (feats.scores[256:] == 0).all()
+    assert np.array_equal(feats.keypoints[:256], matched.keypoints)
+    assert np.array_equal(feats.descriptors[:256], matched.descriptors)
+    own = build_extractor("aliked", 256).extract(gray)
+    assert not np.array_equal(own.keypoints, matched.keypoints)
+
+    photo = tmp_path / "photo.png"
+    cv2.imwrite(str(photo), cv2.resize(grays["graf1"], (960, 768)))
+    cfg = HomographyConfig(size=(320, 240))
+    for as_matched in (False, True):
+        out = tmp_path / f"pairs_{as_matched}.h5"
+        write_pairs(out, [photo], 1, 64, "aliked", cfg, seed=0, as_matched=as_matched)
+        with h5py.File(out, "r") as f:
+            assert f.attrs["extraction"] == ("as-matched" if as_matched else "own-size")
+            g = f["pairs"]["0000000"]
+            assert g["keypoints0"].shape == (64, 2)
+            assert (g["keypoints0"][()] >= -0.5).all() and (g["keypoints0"][()][:, 0] <= 320).all()

@@ -82,9 +82,9 @@ def _init_pool_worker(*init):
     _init_worker(*init)
 
 
-def _init_worker(features, num_keypoints, cfg_dict, superpoint_weights):
+def _init_worker(features, num_keypoints, cfg_dict, superpoint_weights, as_matched=False):
     cv2.setNumThreads(1)
-    _WORKER["extractor"] = build_extractor(features, num_keypoints, superpoint_weights)
+    _WORKER["extractor"] = build_extractor(features, num_keypoints, superpoint_weights, as_matched=as_matched)
     _WORKER["cfg"] = HomographyConfig.from_dict(cfg_dict)
     _WORKER["num_keypoints"] = num_keypoints
     _WORKER["cache"] = {}
@@ -200,18 +200,21 @@ def _write_pair(group: h5py.Group, pair: dict, source: str, store_images: bool):
 
 def write_pairs(out: Path, images: list[Path], num_pairs: int, num_keypoints: int, features: str,
                 cfg: HomographyConfig, seed: int, workers: int = 1, store_images: bool = False,
-                split: str = "train", superpoint_weights: str | None = None, progress=None, atomic: bool = True) -> dict:
+                split: str = "train", superpoint_weights: str | None = None, progress=None, atomic: bool = True,
+                as_matched: bool = False) -> dict:
     """Generate `num_pairs` pairs from `images` into `out` (atomically; atomic=False: `out` is already a
-    temporary path of the caller's). Returns counts."""
+    temporary path of the caller's). `as_matched`: features extracted as `samcli match` extracts them (ALIKED: long
+    side 1024, upsampled; `sam.features.AsMatched`), else at the views' own size. Returns counts."""
     if not images:
         raise ImageError(f"no photos left for the {split} split")
     # Consecutive pairs share a photo, so each worker decodes each photo about once.
     tasks = [(i, str(images[i * len(images) // num_pairs]), seed) for i in range(num_pairs)]
-    init = (features, num_keypoints, cfg.to_dict(), superpoint_weights)
+    init = (features, num_keypoints, cfg.to_dict(), superpoint_weights, as_matched)
     skipped_images, written = set(), 0
     with (atomic_output(out) if atomic else contextlib.nullcontext(out)) as tmp, h5py.File(tmp, "w") as f:
         f.attrs.update(schema_version=SCHEMA_VERSION, features=features, num_keypoints=num_keypoints,
-                       sampler=json.dumps(cfg.to_dict()), seed=seed, split=split)
+                       sampler=json.dumps(cfg.to_dict()), seed=seed, split=split,
+                       extraction="as-matched" if as_matched else "own-size")
         pairs = f.create_group("pairs")
         for index, path, pair in _run(_make_one, tasks, init, workers):
             if pair is None:
@@ -231,7 +234,7 @@ def write_pairs(out: Path, images: list[Path], num_pairs: int, num_keypoints: in
 def prepare_homography(image_dirs, out, num_pairs, num_keypoints=512, features="rootsift", seed=0, workers=1,
                        val_fraction=0.0, val_out=None, cfg: HomographyConfig | None = None, store_images=False,
                        overwrite=False, superpoint_weights=None, min_texture=100, split_seed=0,
-                       only_val=False, exclude_from=(), progress=None) -> dict:
+                       only_val=False, exclude_from=(), progress=None, as_matched=False) -> dict:
     """Split photos by source, then write the train file (and the val file when val_fraction > 0)."""
     cfg = cfg or HomographyConfig()
     out = Path(out)
@@ -265,16 +268,18 @@ def prepare_homography(image_dirs, out, num_pairs, num_keypoints=512, features="
               "train_images": len(train), "val_images": len(val)}
     if only_val:  # e.g. a hard evaluation set drawn from the same held-out photos
         report["val"] = write_pairs(val_out, val, num_pairs, num_keypoints, features, cfg, seed + 1_000_003,
-                                    workers, store_images, "val", superpoint_weights, progress)
+                                    workers, store_images, "val", superpoint_weights, progress, as_matched=as_matched)
         return report
     n_val = int(round(num_pairs * val_fraction)) if val else 0
     with contextlib.ExitStack() as stack:  # both files or neither: an interrupted run leaves no train file alone
         tmp_out = stack.enter_context(atomic_output(out))
         tmp_val = stack.enter_context(atomic_output(val_out)) if val else None
         report["train"] = write_pairs(tmp_out, train, num_pairs - n_val, num_keypoints, features, cfg, seed,
-                                      workers, store_images, "train", superpoint_weights, progress, atomic=False)
+                                      workers, store_images, "train", superpoint_weights, progress, atomic=False,
+                                      as_matched=as_matched)
         if val:
             # A different seed stream: val pairs never repeat a train draw.
             report["val"] = write_pairs(tmp_val, val, max(n_val, 1), num_keypoints, features, cfg, seed + 1_000_003,
-                                        workers, store_images, "val", superpoint_weights, progress, atomic=False)
+                                        workers, store_images, "val", superpoint_weights, progress, atomic=False,
+                                        as_matched=as_matched)
     return report

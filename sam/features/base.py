@@ -167,6 +167,36 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(gray)
 
 
+def extract_at_long_side(extractor: Extractor, gray: np.ndarray, long_side: int, upsample: bool | None = None) -> Features:
+    """Features of uint8 `gray` [H, W] extracted at long side `long_side`, keypoints in the pixels of `gray`: what
+    `samcli match` does. Larger images are downscaled; an extractor that resizes itself (`extract_for_matching`,
+    ALIKED's reference pipeline) also brings smaller ones up when `upsample` (default: its own setting)."""
+    if hasattr(extractor, "extract_for_matching"):
+        return extractor.extract_for_matching(gray, long_side, upsample)
+    from ..io.images import resize_long_side
+
+    small, scale = resize_long_side(gray, long_side)
+    feats = extractor.extract(small)
+    return feats if scale == 1.0 else feats.scaled(1 / scale, 1 / scale, (gray.shape[1], gray.shape[0]))
+
+
+class AsMatched:
+    """`extractor` whose `extract(image, pad_to, rng)` gives the features `samcli match` extracts by default (long
+    side `matching_long_side`; ALIKED: 1024 px, smaller images upsampled), so training pairs see the keypoints the
+    matcher meets at run time. Every other attribute is the wrapped extractor's."""
+
+    def __init__(self, extractor: Extractor):
+        self.inner = extractor
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def extract(self, image: np.ndarray, pad_to: int | None = None, rng: np.random.Generator | None = None) -> Features:
+        gray = to_gray(image)
+        feats = extract_at_long_side(self.inner, gray, self.inner.matching_long_side)
+        return self.inner.padded(gray, feats, pad_to, rng)
+
+
 def image_key(gray: np.ndarray) -> tuple:
     """A cache key of an image's content: the dense maps of the last image are reused by `describe`."""
     import hashlib

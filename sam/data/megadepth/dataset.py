@@ -129,9 +129,11 @@ class MegaDepthDataset:
 
 
 def cache_features(index, out, root=None, long_side: int | None = 960, num_keypoints: int = 1024,
-                   features: str = "rootsift", superpoint_weights: str | None = None, progress=None) -> dict:
+                   features: str = "rootsift", superpoint_weights: str | None = None, progress=None,
+                   as_matched: bool = False) -> dict:
     """Extract the features of every image of the index once, into an hloc features.h5 (atomically;
-    keypoints in original pixels; root attrs features, long_side, num_keypoints)."""
+    keypoints in original pixels; root attrs features, long_side, num_keypoints, extraction). `as_matched`: each
+    view (at `long_side`) extracted as `samcli match` extracts an image (`sam.features.AsMatched`)."""
     import h5py
 
     from ...features import build_extractor
@@ -141,10 +143,11 @@ def cache_features(index, out, root=None, long_side: int | None = 960, num_keypo
 
     data = read_index(index)
     root = Path(root or data["root"])
-    extractor = build_extractor(features, num_keypoints, superpoint_weights)
+    extractor = build_extractor(features, num_keypoints, superpoint_weights, as_matched=as_matched)
     failed = []
     with atomic_output(out) as tmp, h5py.File(tmp, "w") as f:
-        f.attrs.update(features=features, long_side=int(long_side or 0), num_keypoints=int(num_keypoints))
+        f.attrs.update(features=features, long_side=int(long_side or 0), num_keypoints=int(num_keypoints),
+                       extraction="as-matched" if as_matched else "own-size")
         first = {}
         for k, name in enumerate(map(str, data["image_paths"])):
             first.setdefault(name, k)
