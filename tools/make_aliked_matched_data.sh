@@ -9,7 +9,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 TRAIN_PAIRS=${TRAIN_PAIRS:-300}
-VAL_PAIRS=${VAL_PAIRS:-100}
+VAL_PAIRS=${VAL_PAIRS:-50}
 SCENES=${SCENES:-20}
 [ -d data/train_photos ] && [ -d data/val_photos ] || { echo "error: no photo split: run tools/make_aliked_data.sh first" >&2; exit 1; }
 mkdir -p data/matched
