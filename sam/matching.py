@@ -13,7 +13,7 @@ import torch
 from .defaults import DEFAULT_MAX_KEYPOINTS
 from .features import Features, build_extractor, extract_at_long_side, to_gray
 from .features.base import pair_input, require_descriptor_dim
-from .io.images import decode_image
+from .io.images import decode_image, long_side_size
 from .io.weights import weights_path
 from .model import load_sam
 from .robust import find_fundamental, find_homography
@@ -177,9 +177,9 @@ class Matcher:
             if (size != (w, h) or (W, H) != (w, h)) and notices is not None and not resize:
                 notices.append(f"image of {W}x{H} resized to {size[0]}x{size[1]} for matching")
         else:
-            upsample, scale = None, min(1.0, long_side / max(h, w))  # resize_long_side's size, for the notice
+            upsample, (size, scale) = None, long_side_size(w, h, long_side)
             if (scale != 1.0 or (W, H) != (w, h)) and notices is not None and not resize:
-                notices.append(f"image of {W}x{H} resized to {max(1, round(w * scale))}x{max(1, round(h * scale))} for matching")
+                notices.append(f"image of {W}x{H} resized to {size[0]}x{size[1]} for matching")
         feats = extract_at_long_side(self.extractor, gray, long_side, upsample)
         return feats if (W, H) == (w, h) else feats.scaled(W / w, H / h, (W, H))
 

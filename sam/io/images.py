@@ -175,11 +175,18 @@ def read_image(path, grayscale: bool = True) -> np.ndarray:
     return decode_image(path, grayscale, max_pixels=None)[0]
 
 
+def long_side_size(w: int, h: int, long_side: int | None) -> tuple[tuple[int, int], float]:
+    """((W', H'), scale) that `resize_long_side` gives a w x h image: downscaled so that max(H', W') <= long_side."""
+    if not long_side or max(h, w) <= long_side:
+        return (w, h), 1.0
+    scale = long_side / max(h, w)
+    return (max(1, round(w * scale)), max(1, round(h * scale))), scale
+
+
 def resize_long_side(img: np.ndarray, long_side: int | None) -> tuple[np.ndarray, float]:
     """Downscale so that max(H, W) <= long_side; returns (image, scale) with scale = new / old."""
     h, w = img.shape[:2]
-    if not long_side or max(h, w) <= long_side:
+    size, scale = long_side_size(w, h, long_side)
+    if scale == 1.0:
         return img, 1.0
-    scale = long_side / max(h, w)
-    new = cv2.resize(img, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
-    return new, scale
+    return cv2.resize(img, size, interpolation=cv2.INTER_AREA), scale
