@@ -20,8 +20,12 @@ def pose(
     weights: Optional[Path] = typer.Option(None, "--weights", help="SAM weights (default: the shipped ones)."),
     features: Optional[str] = typer.Option(None, "--features", help="rootsift | sift | aliked | xfeat | superpoint (default: the matcher's own, else rootsift)."),
     superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights"),
-    max_keypoints: int = typer.Option(1024, "--max-keypoints", min=1),
-    resize: int = typer.Option(960, "--resize", min=0, help="Long side of the images in pixels (0: original size)."),
+    max_keypoints: Optional[int] = typer.Option(None, "--max-keypoints", min=1, help="Keypoints per image (default: 1024; "
+                                                "with --as-matched, match-pairs' default)."),
+    resize: Optional[int] = typer.Option(None, "--resize", min=0, help="Long side of the images in pixels (0: original "
+                                         "size; default: 960)."),
+    as_matched: bool = typer.Option(False, "--as-matched", help="Extract as `samcli match-pairs` does: each image at its own "
+                                    "size, resized by the extractor as the matcher is used (ALIKED: long side 1024), not --resize."),
     ransac: str = typer.Option("ransac", "--ransac", help="ransac | magsac | lmeds (cv2.findEssentialMat)."),
     ransac_threshold: float = typer.Option(1.0, "--ransac-threshold", min=0.0, help="Pixels (divided by the mean focal)."),
     confidence: float = typer.Option(0.99999, "--confidence", min=0.0, max=1.0),
@@ -40,7 +44,8 @@ def pose(
     from sam.eval.pose import (RANSAC_METHODS, evaluate_pose, megadepth_samples, pairs_file_samples, pose_report,
                                read_pose_pairs)
     from sam.eval.report import save_report
-    from sam.features import build_extractor
+    from sam.defaults import DEFAULT_MAX_KEYPOINTS
+    from sam.features import AsMatched, build_extractor
     from sam.features.base import require_descriptor_dim
 
     if (pairs is None) == (megadepth_index is None):
@@ -55,12 +60,19 @@ def pose(
         raise ValueError(f"the report is JSON: --out must end in .json, not '{out.suffix}'")
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} exists (use --overwrite to replace it)")
+    if as_matched and resize is not None:
+        raise ValueError("--as-matched reads every image at its own size and resizes it as the matcher is used: drop --resize")
+    if max_keypoints is None:
+        max_keypoints = DEFAULT_MAX_KEYPOINTS if as_matched else 1024
     m = build_matcher(matcher, weights, device, match_threshold=match_threshold, ratio=ratio)
     feats = features or m.features or "rootsift"
     extractor = build_extractor(feats, max_keypoints, str(superpoint_weights) if superpoint_weights else None)
     require_descriptor_dim(extractor.descriptor_dim, m.input_dim, feats, f"matcher '{m.name}'")
+    if as_matched:  # keypoints come back in the pixels of the image as read, so K needs no scaling
+        extractor = AsMatched(extractor)
+    extraction = "as-matched" if as_matched else "long-side"
     skipped: list = []
-    long_side = resize or None
+    long_side = None if as_matched else (960 if resize is None else resize or None)
     if pairs is not None:
         pose_pairs = read_pose_pairs(pairs)[:max_pairs] if max_pairs else read_pose_pairs(pairs)
         total, samples, source = len(pose_pairs), pairs_file_samples(pose_pairs, image_dir, long_side, skipped), {
@@ -74,7 +86,7 @@ def pose(
         source = {"megadepth_index": str(megadepth_index), "root": str(root) if root else None}
     attrs = {"sam_predictions": "sam-pose-predictions", "sam_matcher": matcher,
              "sam_matcher_info": json.dumps(m.info, sort_keys=True, default=str), "sam_features": feats,
-             "sam_max_keypoints": max_keypoints, "sam_long_side": long_side or 0, "sam_max_pairs": max_pairs or 0,
+             "sam_max_keypoints": max_keypoints, "sam_long_side": long_side or 0, "sam_extraction": extraction, "sam_max_pairs": max_pairs or 0,
              "sam_source": json.dumps(source, sort_keys=True)}
     reuse = predictions is not None and predictions.exists()  # scored again: no image is read, no matcher runs
     with progress_bar() as bar:
@@ -87,7 +99,7 @@ def pose(
         if not per_pair:  # inside the bar, so that it disappears and the error is the only line
             raise ValueError(f"no pair could be evaluated ({len(skipped)} skipped: {skipped[0][2] if skipped else 'none'})")
     settings = {"matcher": matcher, "matcher_info": m.info, "features": feats, "max_keypoints": max_keypoints,
-                "image_long_side": long_side, "ransac": {"method": ransac, "threshold_px": ransac_threshold,
+                "image_long_side": long_side, "extraction": extraction, "ransac": {"method": ransac, "threshold_px": ransac_threshold,
                                                          "confidence": confidence, "normalised_by": "mean focal"},
                 "epipolar_threshold": 5e-4, "predictions": str(predictions) if predictions else None,
                 "predictions_reused": reuse, **source}

@@ -211,6 +211,36 @@ def test_stored_pose_predictions_score_as_the_in_loop_evaluation(scene, tmp_path
     assert code == 1 and "predictions of another run" in out
 
 
+def test_eval_pose_as_matched_extracts_as_the_matcher_is_used(scene, tmp_path, monkeypatch):
+    """--as-matched reads each image at its own size and lets the extractor resize it as `samcli match-pairs` does
+    (here SIFT's long side set to 160 px, so the resize is real): the per-pair records are those of the in-loop
+    evaluation with `AsMatched`, keypoints in the pixels of the image as read and K unscaled."""
+    from sam.eval.baselines import build_matcher
+    from sam.eval.pose import pairs_file_samples, read_pose_pairs
+    from sam.features import AsMatched, build_extractor
+    from sam.features.base import Extractor, pair_input
+
+    monkeypatch.setattr(Extractor, "matching_long_side", 160)
+    pairs, imgs = scene / "synthetic" / "pairs_gt.txt", scene / "synthetic" / "dense0" / "imgs"
+    matcher, extractor = build_matcher("nn-mutual"), AsMatched(build_extractor("rootsift", 128))
+    in_loop = []
+    for smp in pairs_file_samples(read_pose_pairs(pairs)[:4], imgs, None, []):
+        f0, f1 = extractor.extract(smp.image0), extractor.extract(smp.image1)
+        assert f0.image_size == SIZE and f0.keypoints[:, 0].max() > 160  # the original pixels, not the resized ones
+        m0 = matcher(pair_input(f0, f1))["matches0"][0].numpy()
+        in_loop.append(evaluate_pose_pair(f0.keypoints, f1.keypoints, m0, smp.K0, smp.K1, smp.T_0to1))
+    args = ["eval", "pose", "--pairs", str(pairs), "--image-dir", str(imgs), "--matcher", "nn-mutual",
+            "--max-keypoints", "128", "--max-pairs", "4"]
+    code, out = _run(args + ["--as-matched", "--out", str(tmp_path / "a.json")])
+    assert code == 0, out
+    a = json.loads((tmp_path / "a.json").read_text())
+    strip = lambda r: {k: v for k, v in r.items() if k not in ("name0", "name1", "image_size0", "image_size1")}  # noqa: E731
+    assert [strip(r) for r in a["per_pair"]] == in_loop
+    assert a["extraction"] == "as-matched" and a["image_long_side"] is None
+    code, out = _run(args + ["--as-matched", "--resize", "640", "--out", str(tmp_path / "b.json")])
+    assert code == 1 and "drop --resize" in out and "Traceback" not in out and not (tmp_path / "b.json").exists()
+
+
 def test_eval_pose_cli_with_a_sam_model_and_errors(scene, tmp_path):
     from sam import SAM
     from sam.io.weights import save_weights
