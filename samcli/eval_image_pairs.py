@@ -31,6 +31,9 @@ def image_pairs(
     batch_size: Optional[int] = typer.Option(None, "--batch-size", min=1, help="Pairs per model call (default: match-pairs', 1 on CPU)."),
     match_px: float = typer.Option(3.0, "--match-px", min=0.0, help="Correct-match threshold (px)."),
     ransac_threshold: float = typer.Option(3.0, "--ransac-threshold", min=0.0, help="MAGSAC++ inlier threshold (px)."),
+    thetas: Optional[str] = typer.Option(None, "--thetas", help="Also score the stored matches at these higher match "
+                                         "thresholds, comma-separated (SAM, LightGlue; each ≥ the run's): what a run at "
+                                         "each would give, for choosing θ on validation pairs."),
     compare: List[Path] = typer.Option([], "--compare", help="Earlier image-pairs reports to show in the same table (repeatable)."),
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
     dtype: Optional[str] = typer.Option(None, "--dtype", help="SAM's network dtype: auto | float32."),
@@ -55,6 +58,7 @@ def image_pairs(
         raise ValueError(f"--out must be a .json report, not '{out.name}'")
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
+    sweep = parse_thetas(thetas) if thetas else ()
     pair_set = read_image_pair_set(data)  # bad input is refused before a model is loaded
     m = Matcher(weights, max_keypoints, threshold, features, device, matcher=matcher, dtype=dtype)
     features_h5 = features_h5 or out.with_suffix(".features.h5")
@@ -68,11 +72,21 @@ def image_pairs(
             bar.update(tasks[stage], completed=done)
 
         report = evaluate_image_pairs(pair_set.root, m, features_h5, predictions, resize, batch_size, match_px,
-                                      ransac_threshold, progress=progress)
+                                      ransac_threshold, progress=progress, thetas=sweep)
     _notices(report)
     save_report(report, out)
     info = report["matcher_info"]
     console.print(homography_table(f"Image pairs · {data.name} · {report['summary']['pairs']} pairs · {info['extractor']} "
                                    f"≤{info['max_keypoints']} at {info['resize']} px · MAGSAC++ corner-error AUC, "
                                    f"P / R / F1 at {match_px:g} px (%)", others + [report]))
+    for row in report.get("theta_sweep", []):
+        console.print(f"θ {row['theta']:g}: P {row['precision']:.1f} · R {row['recall']:.1f} · F1 {row['f1']:.1f} · "
+                      f"AUC@10 {row['auc@10px']:.1f} · {row['matches_per_pair']:.1f} matches per pair")
     console.print(f"report -> {out} ({report['time_s']:.0f} s)")
+
+
+def parse_thetas(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(t) for t in text.split(",") if t.strip())
+    except ValueError:
+        raise ValueError(f"--thetas takes numbers joined by commas (e.g. 0.25,0.3,0.4), not '{text}'") from None

@@ -277,6 +277,40 @@ def test_sam_through_match_pairs(exact_set, hard_set, tmp_path):
     assert diff["base"]["pairs"] == 6
 
 
+def test_theta_sweep_equals_runs_at_each_theta(hard_set, tmp_path):
+    """--thetas scores the stored matches at higher match thresholds: the summaries are those of running the matcher
+    at each θ (SAM keeps a mutual match whose score exceeds θ, and the score does not depend on θ)."""
+    import h5py
+
+    w = tiny_weights(tmp_path / "w.safetensors", noise=0.02, nn_init=True, alpha_init=1000)
+    args = ("--weights", w, "--dtype", "float32")
+    r = run_eval(hard_set, tmp_path / "t0.json", *args, "--threshold", "0")
+    assert r.exit_code == 0, r.output
+    with h5py.File(tmp_path / "t0.matches.h5") as f:  # two θ inside the stored scores, so that both cut
+        scores = np.concatenate([g[k]["matching_scores0"][()] for g in f.values() for k in g])
+    thetas = [round(float(np.quantile(scores[scores > 0], q)), 3) for q in (0.3, 0.7)]
+    r = run_eval(hard_set, tmp_path / "t0.json", *args, "--threshold", "0", "--thetas", ",".join(map(str, thetas)))
+    assert r.exit_code == 0, r.output  # the stored matches, scored again at each θ: nothing matched
+    report = json.loads((tmp_path / "t0.json").read_text())
+    sweep = report["theta_sweep"]
+    assert report["match_pairs"]["matched"] == 0 and [row["theta"] for row in sweep] == thetas
+    assert f"θ {thetas[1]:g}: P" in r.output
+    assert report["summary"]["matches_per_pair"] > sweep[0]["matches_per_pair"] > sweep[1]["matches_per_pair"] > 0
+    timing = ("features_ms_per_image", "match_ms_per_pair")
+    for row in sweep:
+        out = tmp_path / f"t{row['theta']}.json"
+        r = run_eval(hard_set, out, *args, "--threshold", str(row["theta"]))
+        assert r.exit_code == 0, r.output
+        ran = json.loads(out.read_text())["summary"]
+        assert {k: v for k, v in ran.items() if k not in timing} == {k: v for k, v in row.items() if k != "theta"}
+    one_line_error(run_eval(hard_set, tmp_path / "low.json", *args, "--threshold", "0.3", "--thetas", "0.2"),
+                   "a lower one needs a run at it")
+    one_line_error(run_eval(hard_set, tmp_path / "nn.json", "--matcher", "nn-mutual", "--thetas", "0.5"),
+                   "needs SAM or LightGlue")
+    one_line_error(run_eval(hard_set, tmp_path / "bad.json", *args, "--thetas", "0.3,x"), "joined by commas")
+    assert not any((tmp_path / f"{n}.json").exists() for n in ("low", "nn", "bad"))
+
+
 # ---------------------------------------------------------------- bad input
 def test_prepare_bad_input(tmp_path, photos, geo_set):
     one_line_error(invoke("prepare", "capture-pairs", "--images", tmp_path / "nowhere", "--out", tmp_path / "o"),

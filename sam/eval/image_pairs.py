@@ -176,8 +176,9 @@ def predict_image_pairs(pair_set: ImagePairSet, matcher, features_path, matches_
 # ---------------------------------------------------------------- scoring stored files
 def score_image_pairs(pair_set: ImagePairSet, features_path, matches_path, threshold: float = 3.0,
                       ransac: str = RANSAC, ransac_threshold: float = 3.0,
-                      auc_thresholds=AUC_THRESHOLDS) -> tuple[list[dict], dict]:
-    """(per-pair rows, summary) of the hloc files against the set's homographies; no extractor or matcher runs."""
+                      auc_thresholds=AUC_THRESHOLDS, min_score: float | None = None) -> tuple[list[dict], dict]:
+    """(per-pair rows, summary) of the hloc files against the set's homographies; no extractor or matcher runs.
+    `min_score`: only the stored matches scored above it count (`theta_sweep`)."""
     per_pair = []
     with hloc.open_h5(features_path) as ff, hloc.open_h5(matches_path) as fm:
         for n0, n1 in pair_set.pairs:
@@ -185,9 +186,11 @@ def score_image_pairs(pair_set: ImagePairSet, features_path, matches_path, thres
             f0, f1 = hloc.read_feature_arrays(ff, n0), hloc.read_feature_arrays(ff, n1)
             kp0, kp1 = f0["keypoints"].astype(np.float64), f1["keypoints"].astype(np.float64)
             try:
-                m0, _ = hloc.read_matches(fm, n0, n1, len(kp0))
+                m0, s0 = hloc.read_matches(fm, n0, n1, len(kp0))
             except KeyError:
                 raise ValueError(f"{matches_path} has no matches for pair {n0} {n1}") from None
+            if min_score is not None:
+                m0 = np.where(s0 > min_score, m0, -1)
             H = pair_set.homographies[(n0, n1)]
             gt0, _ = homography_ground_truth(kp0, kp1, H, POSITIVE_PX, NEGATIVE_PX)
             stats = evaluate_pair(kp0, kp1, m0, gt0, H, f0["image_size"], threshold, ransac, ransac_threshold)
@@ -196,11 +199,36 @@ def score_image_pairs(pair_set: ImagePairSet, features_path, matches_path, thres
     return per_pair, summarize(per_pair, auc_thresholds)
 
 
+def check_sweep_thetas(info: dict, thetas) -> float:
+    """The threshold the matcher of `info` (describe_matcher) ran at, checked to be at most every θ of `thetas`.
+    SAM and LightGlue keep a mutual match when its score exceeds their threshold, and the score does not depend on
+    it, so the matches stored at θ0 re-thresholded at θ ≥ θ0 are exactly those of a run at θ."""
+    run = info.get("match_threshold", info.get("filter_threshold"))
+    if run is None:
+        raise ValueError(f"--thetas needs SAM or LightGlue, whose matches carry their scores, not '{info['name']}'")
+    low = [t for t in thetas if not 0.0 <= t <= 1.0 or t < run]
+    if low:
+        raise ValueError(f"--thetas must lie between the run's threshold ({run:g}) and 1, not {low[0]:g}: a lower one "
+                         "needs a run at it (--threshold)")
+    return float(run)
+
+
+def theta_sweep(pair_set: ImagePairSet, features_path, matches_path, thetas, threshold: float = 3.0,
+                ransac_threshold: float = 3.0, auc_thresholds=AUC_THRESHOLDS) -> list[dict]:
+    """[{"theta", **summary}] of the stored matches at each θ of `thetas` (each ≥ the run's: `check_sweep_thetas`)."""
+    return [{"theta": float(t), **score_image_pairs(pair_set, features_path, matches_path, threshold, RANSAC,
+                                                    ransac_threshold, auc_thresholds, min_score=t)[1]}
+            for t in thetas]
+
+
 def evaluate_image_pairs(data, matcher, features_path, matches_path, resize: int | None = None,
                          batch_size: int | None = None, threshold: float = 3.0, ransac_threshold: float = 3.0,
-                         auc_thresholds=AUC_THRESHOLDS, progress=None) -> dict:
-    """`predict_image_pairs` then `score_image_pairs`: the report (see the module docstring)."""
+                         auc_thresholds=AUC_THRESHOLDS, progress=None, thetas=()) -> dict:
+    """`predict_image_pairs` then `score_image_pairs`: the report (see the module docstring); with `thetas`, also
+    `theta_sweep`'s summaries (report["theta_sweep"])."""
     t0 = time.perf_counter()
+    if thetas:
+        check_sweep_thetas(describe_matcher(matcher), thetas)  # before anything runs
     pair_set = read_image_pair_set(data)
     run, info = predict_image_pairs(pair_set, matcher, features_path, matches_path, resize, batch_size, progress)
     t1 = time.perf_counter()
@@ -209,6 +237,7 @@ def evaluate_image_pairs(data, matcher, features_path, matches_path, resize: int
     notices = list(run["notices"])
     if run["skipped"]:
         notices.append(f"scored {run['skipped']} stored pairs of {matches_path} (the matcher ran on {run['matched']})")
+    sweep = theta_sweep(pair_set, features_path, matches_path, thetas, threshold, ransac_threshold, auc_thresholds)
     summary["features_ms_per_image"] = 1000 * run["seconds"]["features"] / max(1, run["extracted"])
     summary["match_ms_per_pair"] = 1000 * run["seconds"]["matching"] / max(1, run["matched"])
     return {"kind": "homography", "evaluation": "image-pairs", "matcher": info.pop("name"),
@@ -218,4 +247,5 @@ def evaluate_image_pairs(data, matcher, features_path, matches_path, resize: int
             "settings": {"threshold_px": threshold, "positive_px": POSITIVE_PX, "negative_px": NEGATIVE_PX,
                          "ransac": RANSAC, "ransac_threshold_px": ransac_threshold,
                          "auc_thresholds_px": list(auc_thresholds), "batch_size": batch_size},
-            "summary": summary, "time_s": time.perf_counter() - t0, "predict_s": t1 - t0, "per_pair": per_pair}
+            "summary": summary, **({"theta_sweep": sweep} if thetas else {}),
+            "time_s": time.perf_counter() - t0, "predict_s": t1 - t0, "per_pair": per_pair}
