@@ -45,7 +45,7 @@ def pose(
                                read_pose_pairs)
     from sam.eval.report import save_report
     from sam.defaults import DEFAULT_MAX_KEYPOINTS
-    from sam.features import AsMatched, build_extractor
+    from sam.features import build_extractor
     from sam.features.base import require_descriptor_dim
 
     if (pairs is None) == (megadepth_index is None):
@@ -66,10 +66,10 @@ def pose(
         max_keypoints = DEFAULT_MAX_KEYPOINTS if as_matched else 1024
     m = build_matcher(matcher, weights, device, match_threshold=match_threshold, ratio=ratio)
     feats = features or m.features or "rootsift"
-    extractor = build_extractor(feats, max_keypoints, str(superpoint_weights) if superpoint_weights else None)
+    # as matched, keypoints come back in the pixels of the image as read, so K needs no scaling
+    extractor = build_extractor(feats, max_keypoints, str(superpoint_weights) if superpoint_weights else None,
+                                as_matched=as_matched)
     require_descriptor_dim(extractor.descriptor_dim, m.input_dim, feats, f"matcher '{m.name}'")
-    if as_matched:  # keypoints come back in the pixels of the image as read, so K needs no scaling
-        extractor = AsMatched(extractor)
     extraction = "as-matched" if as_matched else "long-side"
     skipped: list = []
     long_side = None if as_matched else (960 if resize is None else resize or None)
