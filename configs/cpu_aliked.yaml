@@ -31,4 +31,4 @@ train:
   checkpoint_every: 50
   num_threads: 2
   bf16: auto              # bf16 where the CPU has AMX/AVX512-BF16: same val F1 as fp32 at equal steps (README "Training throughput")
-                          # (the shipped run weights/sam_aliked_cpu_run was trained in fp32, before that comparison)
+                          # (the run sam_aliked_cpu_run, weights/ in 35e5404, was trained in fp32, before that comparison)
