@@ -34,6 +34,9 @@ def image_pairs(
     thetas: Optional[str] = typer.Option(None, "--thetas", help="Also score the stored matches at these higher match "
                                          "thresholds, comma-separated (SAM, LightGlue; each ≥ the run's): what a run at "
                                          "each would give, for choosing θ on validation pairs."),
+    reversed_order: bool = typer.Option(False, "--reversed", help="Match each pair with its images exchanged (the "
+                                        "homography inverted): the other image order. Pass the forward run's "
+                                        "--features-h5 to reuse its features; the matches get their own file."),
     compare: List[Path] = typer.Option([], "--compare", help="Earlier image-pairs reports to show in the same table (repeatable)."),
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
     dtype: Optional[str] = typer.Option(None, "--dtype", help="SAM's network dtype: auto | float32."),
@@ -72,11 +75,13 @@ def image_pairs(
             bar.update(tasks[stage], completed=done)
 
         report = evaluate_image_pairs(pair_set.root, m, features_h5, predictions, resize, batch_size, match_px,
-                                      ransac_threshold, progress=progress, thetas=sweep)
+                                      ransac_threshold, progress=progress, thetas=sweep,
+                                      reversed_order=reversed_order)
     _notices(report)
     save_report(report, out)
     info = report["matcher_info"]
-    console.print(homography_table(f"Image pairs · {data.name} · {report['summary']['pairs']} pairs · {info['extractor']} "
+    order = " (images exchanged)" if reversed_order else ""
+    console.print(homography_table(f"Image pairs · {data.name}{order} · {report['summary']['pairs']} pairs · {info['extractor']} "
                                    f"≤{info['max_keypoints']} at {info['resize']} px · MAGSAC++ corner-error AUC, "
                                    f"P / R / F1 at {match_px:g} px (%)", others + [report]))
     for row in report.get("theta_sweep", []):

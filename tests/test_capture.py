@@ -244,6 +244,41 @@ def test_perfect_matcher_scores_one_and_is_rescored(exact_set, tmp_path):
     one_line_error(r, "of another run")
 
 
+def test_reversed_order_reuses_features_and_inverts_h(exact_set, hard_set, tmp_path):
+    """--reversed matches each pair with its images exchanged against the inverted homography: a perfect matcher
+    still scores ~100 on the translated pair (a homography left as it was puts the truth 28 px away), the forward
+    run's features are reused, and each order's matches file is refused to the other order."""
+    nn = ("--matcher", "nn-mutual", "--features", "rootsift")
+    fwd, rev = tmp_path / "fwd.json", tmp_path / "rev.json"
+    assert run_eval(exact_set, fwd, *nn).exit_code == 0
+    r = run_eval(exact_set, rev, *nn, "--reversed", "--features-h5", tmp_path / "fwd.features.h5")
+    assert r.exit_code == 0, r.output
+    assert "images exchanged" in r.output
+    f, b = json.loads(fwd.read_text()), json.loads(rev.read_text())
+    assert f["pair_order"] == "forward" and b["pair_order"] == "reversed"
+    assert b["match_pairs"]["extracted"] == 0 and b["match_pairs"]["matched"] == 2
+    assert [p["pair"] for p in b["per_pair"]] == ["a_copy.png a.png", "b_moved.png b.png"]
+    assert b["summary"]["f1"] > 99 and all(p["corner_error"] < 0.5 for p in b["per_pair"])
+    # a mutual nearest-neighbour matcher is symmetric: the same matches in either order (but for ties of
+    # near-identical SIFT descriptors at one point)
+    for pf, pb in zip(f["per_pair"], b["per_pair"]):
+        assert abs(pf["n_pred"] - pb["n_pred"]) <= 0.02 * pf["n_pred"]
+    with h5py.File(tmp_path / "rev.matches.h5") as h:
+        assert h.attrs["sam_pair_order"] == "reversed" and set(h) == {"a_copy.png", "b_moved.png"}
+    one_line_error(run_eval(exact_set, rev, *nn, "--features-h5", tmp_path / "fwd.features.h5",
+                            "--predictions", tmp_path / "rev.matches.h5"), "holds the matches of the reversed image order")
+    one_line_error(run_eval(exact_set, rev, *nn, "--reversed", "--features-h5", tmp_path / "fwd.features.h5",
+                            "--predictions", tmp_path / "fwd.matches.h5"), "holds the matches of the forward image order")
+    # on warped pairs the reversed order scores what the forward one does, up to the borders the two orders see
+    ours = {}
+    for order in ((), ("--reversed",)):
+        out = tmp_path / f"hard{len(order)}.json"
+        assert run_eval(hard_set, out, "--matcher", "nn-ratio", *order,
+                        "--features-h5", tmp_path / "hard.features.h5").exit_code == 0
+        ours[order] = json.loads(out.read_text())["summary"]
+    assert abs(ours[()]["f1"] - ours[("--reversed",)]["f1"]) < 10 and ours[("--reversed",)]["f1"] > 20
+
+
 def test_shuffled_matcher_scores_low(exact_set, tmp_path):
     m = Matcher(None, K, None, "rootsift", "cpu", matcher="nn-mutual")
     honest = m.peer

@@ -24,7 +24,7 @@ import hashlib
 import json
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +35,7 @@ from ..data.homography import HomographyConfig
 from ..geometry import homography_ground_truth
 from ..io import hloc
 from ..io.atomic import atomic_output
+from ..pairs import write_pairs
 from .homography import AUC_THRESHOLDS, evaluate_pair
 from .metrics import summarize
 
@@ -51,6 +52,11 @@ class ImagePairSet:
     pairs: list
     homographies: dict
     fingerprint: str
+    reversed: bool = False  # each pair's images exchanged (reverse_pair_set)
+
+    @property
+    def pair_order(self) -> str:
+        return "reversed" if self.reversed else "forward"
 
 
 def read_image_pair_set(data) -> ImagePairSet:
@@ -74,6 +80,17 @@ def read_image_pair_set(data) -> ImagePairSet:
     if settings.is_file():
         h.update(settings.read_bytes())
     return ImagePairSet(root, image_dir, pairs_path, pairs, homographies, h.hexdigest())
+
+
+def reverse_pair_set(pair_set: ImagePairSet) -> ImagePairSet:
+    """The set's other image order: each pair (a, b) as (b, a), its homography inverted. The images and the set's
+    fingerprint are the same, so one features.h5 serves both orders; the matches of each order are their own file."""
+    pairs = [(n1, n0) for n0, n1 in pair_set.pairs]
+    homographies = {}
+    for n0, n1 in pair_set.pairs:
+        H = np.linalg.inv(pair_set.homographies[(n0, n1)])
+        homographies[(n1, n0)] = H / H[2, 2]
+    return replace(pair_set, pairs=pairs, homographies=homographies, reversed=not pair_set.reversed)
 
 
 # ---------------------------------------------------------------- the matcher, as match_pairs calls it
@@ -133,21 +150,35 @@ def pipeline_matcher(matcher, card_dir: Path):
     return _PeerAsSAM(matcher, card_dir)
 
 
-def _prepare_outputs(pair_set: ImagePairSet, matcher, features_path: Path, matches_path: Path,
+def _check_pair_order(matches_path: Path, order: str) -> None:
+    """A matches file holds one image order (files written before the attribute: forward). match_pairs would read a
+    pair stored the other way round inverted, so a file of the other order is refused rather than scored."""
+    have = str(hloc.root_attrs(matches_path).get("sam_pair_order", "forward"))
+    if have != order:
+        raise ValueError(f"{matches_path} holds the matches of the {have} image order, this run is {order}: "
+                         "choose another --predictions path")
+
+
+def _prepare_outputs(pair_set: ImagePairSet, matcher, pairs_path: Path, features_path: Path, matches_path: Path,
                      resize) -> dict:
-    """match_pairs' provenance attributes of both files plus this set's; existing files must carry every one of them
-    (hloc.check_predictions), new ones are created empty with them, so match_pairs extends them."""
+    """match_pairs' provenance attributes of both files plus this set's (and the matches' image order); existing
+    files must carry every one of them (hloc.check_predictions), new ones are created empty with them, so match_pairs
+    extends them."""
     from ..match_pairs import MatchPairsReport, plan_job
 
-    plan = plan_job(pair_set.pairs, pair_set.pairs_path, pair_set.image_dir, features_path, matches_path, matcher,
+    plan = plan_job(pair_set.pairs, pairs_path, pair_set.image_dir, features_path, matches_path, matcher,
                     resize, MatchPairsReport())
     data_attrs = {"sam_data": str(pair_set.root.resolve()), "sam_data_sha256": pair_set.fingerprint}
+    order = {"sam_pair_order": pair_set.pair_order}
     wanted = {features_path: {**plan.feature_attrs, **data_attrs},
               matches_path: {**plan.match_attrs, **data_attrs, "sam_matcher": matcher.matcher_name}}
     for path, attrs in wanted.items():
         if path.exists():
             hloc.check_predictions(path, attrs)
+            if path == matches_path:
+                _check_pair_order(path, pair_set.pair_order)
         else:
+            attrs = {**attrs, **order} if path == matches_path else attrs
             path.parent.mkdir(parents=True, exist_ok=True)
             with atomic_output(path) as tmp, hloc.open_h5(tmp, "w") as f:
                 f.attrs.update(attrs)
@@ -165,8 +196,11 @@ def predict_image_pairs(pair_set: ImagePairSet, matcher, features_path, matches_
         raise ValueError("the features and matches files must be different files")
     with tempfile.TemporaryDirectory(prefix="sam-matcher-card-") as card_dir:
         pm = pipeline_matcher(matcher, Path(card_dir))
-        attrs = _prepare_outputs(pair_set, pm, features_path, matches_path, resize)
-        report = match_pairs(pair_set.pairs_path, pair_set.image_dir, features_path, matches_path, matcher=pm,
+        pairs_path = pair_set.pairs_path
+        if pair_set.reversed:  # match_pairs reads its pairs from a file
+            pairs_path = write_pairs(Path(card_dir) / "pairs_reversed.txt", pair_set.pairs)
+        attrs = _prepare_outputs(pair_set, pm, pairs_path, features_path, matches_path, resize)
+        report = match_pairs(pairs_path, pair_set.image_dir, features_path, matches_path, matcher=pm,
                              resize=resize, batch_size=batch_size, progress=progress)
     info = {**describe_matcher(matcher), "extractor": attrs["sam_extractor"], "max_keypoints": int(attrs["sam_max_keypoints"]),
             "resize": int(attrs["sam_resize"]), "weights_sha256": attrs["sam_weights_sha256"]}
@@ -223,13 +257,16 @@ def theta_sweep(pair_set: ImagePairSet, features_path, matches_path, thetas, thr
 
 def evaluate_image_pairs(data, matcher, features_path, matches_path, resize: int | None = None,
                          batch_size: int | None = None, threshold: float = 3.0, ransac_threshold: float = 3.0,
-                         auc_thresholds=AUC_THRESHOLDS, progress=None, thetas=()) -> dict:
+                         auc_thresholds=AUC_THRESHOLDS, progress=None, thetas=(), reversed_order: bool = False) -> dict:
     """`predict_image_pairs` then `score_image_pairs`: the report (see the module docstring); with `thetas`, also
-    `theta_sweep`'s summaries (report["theta_sweep"])."""
+    `theta_sweep`'s summaries (report["theta_sweep"]); with `reversed_order`, the set's pairs with their images
+    exchanged (reverse_pair_set: the same features file, a matches file of its own)."""
     t0 = time.perf_counter()
     if thetas:
         check_sweep_thetas(describe_matcher(matcher), thetas)  # before anything runs
     pair_set = read_image_pair_set(data)
+    if reversed_order:
+        pair_set = reverse_pair_set(pair_set)
     run, info = predict_image_pairs(pair_set, matcher, features_path, matches_path, resize, batch_size, progress)
     t1 = time.perf_counter()
     per_pair, summary = score_image_pairs(pair_set, features_path, matches_path, threshold, RANSAC, ransac_threshold,
@@ -242,6 +279,7 @@ def evaluate_image_pairs(data, matcher, features_path, matches_path, resize: int
     summary["match_ms_per_pair"] = 1000 * run["seconds"]["matching"] / max(1, run["matched"])
     return {"kind": "homography", "evaluation": "image-pairs", "matcher": info.pop("name"),
             "matcher_info": info, "data": str(pair_set.root), "data_sha256": pair_set.fingerprint,
+            "pair_order": pair_set.pair_order,
             "notices": notices, "features_h5": str(features_path), "predictions": str(matches_path),
             "predictions_reused": run["skipped"], "match_pairs": run,
             "settings": {"threshold_px": threshold, "positive_px": POSITIVE_PX, "negative_px": NEGATIVE_PX,
