@@ -26,6 +26,8 @@ def pose(
                                          "size; default: 960)."),
     as_matched: bool = typer.Option(False, "--as-matched", help="Extract as `samcli match-pairs` does: each image at its own "
                                     "size, resized by the extractor as the matcher is used (ALIKED: long side 1024), not --resize."),
+    reversed_order: bool = typer.Option(False, "--reversed", help="Match each pair with its images exchanged (the pose "
+                                        "inverted): the other image order."),
     ransac: str = typer.Option("ransac", "--ransac", help="ransac | magsac | lmeds (cv2.findEssentialMat)."),
     ransac_threshold: float = typer.Option(1.0, "--ransac-threshold", min=0.0, help="Pixels (divided by the mean focal)."),
     confidence: float = typer.Option(0.99999, "--confidence", min=0.0, max=1.0),
@@ -42,7 +44,7 @@ def pose(
     import json
 
     from sam.eval.pose import (RANSAC_METHODS, evaluate_pose, megadepth_samples, pairs_file_samples, pose_report,
-                               read_pose_pairs)
+                               read_pose_pairs, reverse_samples)
     from sam.eval.report import save_report
     from sam.defaults import DEFAULT_MAX_KEYPOINTS
     from sam.features import build_extractor
@@ -84,7 +86,10 @@ def pose(
         total = min(n, max_pairs) if max_pairs else n
         samples = megadepth_samples(megadepth_index, root, long_side, max_pairs, skipped)
         source = {"megadepth_index": str(megadepth_index), "root": str(root) if root else None}
-    attrs = {"sam_predictions": "sam-pose-predictions", "sam_matcher": matcher,
+    pair_order = "reversed" if reversed_order else "forward"
+    if reversed_order:
+        samples = reverse_samples(samples)
+    attrs = {"sam_predictions": "sam-pose-predictions", "sam_matcher": matcher, "sam_pair_order": pair_order,
              "sam_matcher_info": json.dumps(m.info, sort_keys=True, default=str), "sam_features": feats,
              "sam_max_keypoints": max_keypoints, "sam_long_side": long_side or 0, "sam_extraction": extraction, "sam_max_pairs": max_pairs or 0,
              "sam_source": json.dumps(source, sort_keys=True)}
@@ -99,7 +104,7 @@ def pose(
         if not per_pair:  # inside the bar, so that it disappears and the error is the only line
             raise ValueError(f"no pair could be evaluated ({len(skipped)} skipped: {skipped[0][2] if skipped else 'none'})")
     settings = {"matcher": matcher, "matcher_info": m.info, "features": feats, "max_keypoints": max_keypoints,
-                "image_long_side": long_side, "extraction": extraction, "ransac": {"method": ransac, "threshold_px": ransac_threshold,
+                "image_long_side": long_side, "extraction": extraction, "pair_order": pair_order, "ransac": {"method": ransac, "threshold_px": ransac_threshold,
                                                          "confidence": confidence, "normalised_by": "mean focal"},
                 "epipolar_threshold": 5e-4, "predictions": str(predictions) if predictions else None,
                 "predictions_reused": reuse, **source}

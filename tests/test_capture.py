@@ -266,9 +266,9 @@ def test_reversed_order_reuses_features_and_inverts_h(exact_set, hard_set, tmp_p
     with h5py.File(tmp_path / "rev.matches.h5") as h:
         assert h.attrs["sam_pair_order"] == "reversed" and set(h) == {"a_copy.png", "b_moved.png"}
     one_line_error(run_eval(exact_set, rev, *nn, "--features-h5", tmp_path / "fwd.features.h5",
-                            "--predictions", tmp_path / "rev.matches.h5"), "holds the matches of the reversed image order")
+                            "--predictions", tmp_path / "rev.matches.h5"), "pair_order=reversed; this run: pair_order=forward")
     one_line_error(run_eval(exact_set, rev, *nn, "--reversed", "--features-h5", tmp_path / "fwd.features.h5",
-                            "--predictions", tmp_path / "fwd.matches.h5"), "holds the matches of the forward image order")
+                            "--predictions", tmp_path / "fwd.matches.h5"), "pair_order=forward; this run: pair_order=reversed")
     # on warped pairs the reversed order scores what the forward one does, up to the borders the two orders see
     ours = {}
     for order in ((), ("--reversed",)):

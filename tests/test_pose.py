@@ -211,6 +211,33 @@ def test_stored_pose_predictions_score_as_the_in_loop_evaluation(scene, tmp_path
     assert code == 1 and "predictions of another run" in out
 
 
+def test_eval_pose_reversed_exchanges_the_images_and_inverts_the_pose(scene, tmp_path):
+    """--reversed: each pair's images, names and intrinsics exchanged and T_0to1 inverted. A mutual nearest-neighbour
+    matcher is symmetric, so the same matches come back and as many are epipolar-correct (a pose left uninverted
+    would make them wrong); each order's predictions file is refused to the other order."""
+    import h5py
+
+    args = ["eval", "pose", "--megadepth-index", str(scene / "index.npz"), "--matcher", "nn-mutual",
+            "--max-keypoints", "128", "--max-pairs", "6"]
+    code, out = _run(args + ["--out", str(tmp_path / "f.json"), "--predictions", str(tmp_path / "f.h5")])
+    assert code == 0, out
+    code, out = _run(args + ["--reversed", "--out", str(tmp_path / "r.json"), "--predictions", str(tmp_path / "r.h5")])
+    assert code == 0, out
+    f, r = (json.loads((tmp_path / n).read_text()) for n in ("f.json", "r.json"))
+    assert f["pair_order"] == "forward" and r["pair_order"] == "reversed"
+    assert len(f["per_pair"]) == len(r["per_pair"]) == 6
+    for pf, pr in zip(f["per_pair"], r["per_pair"]):
+        assert (pr["name0"], pr["name1"]) == (pf["name1"], pf["name0"])
+        assert abs(pr["matches"] - pf["matches"]) <= 2 and abs(pr["correct"] - pf["correct"]) <= 2
+    assert sum(p["correct"] for p in f["per_pair"]) > 30
+    with h5py.File(tmp_path / "f.h5") as hf, h5py.File(tmp_path / "r.h5") as hr:  # one group per pair, in order
+        for k in hf:
+            assert np.allclose(hr[k]["T_0to1"][()] @ hf[k]["T_0to1"][()], np.eye(4), atol=1e-6)
+            assert np.array_equal(hr[k]["K0"][()], hf[k]["K1"][()])
+    code, out = _run(args + ["--out", str(tmp_path / "x.json"), "--predictions", str(tmp_path / "r.h5")])
+    assert code == 1 and "pair_order=reversed" in out and not (tmp_path / "x.json").exists()
+
+
 def test_eval_pose_as_matched_extracts_as_the_matcher_is_used(scene, tmp_path, monkeypatch):
     """--as-matched reads each image at its own size and lets the extractor resize it as `samcli match-pairs` does
     (here SIFT's long side set to 160 px, so the resize is real): the per-pair records are those of the in-loop

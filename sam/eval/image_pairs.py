@@ -150,35 +150,24 @@ def pipeline_matcher(matcher, card_dir: Path):
     return _PeerAsSAM(matcher, card_dir)
 
 
-def _check_pair_order(matches_path: Path, order: str) -> None:
-    """A matches file holds one image order (files written before the attribute: forward). match_pairs would read a
-    pair stored the other way round inverted, so a file of the other order is refused rather than scored."""
-    have = str(hloc.root_attrs(matches_path).get("sam_pair_order", "forward"))
-    if have != order:
-        raise ValueError(f"{matches_path} holds the matches of the {have} image order, this run is {order}: "
-                         "choose another --predictions path")
-
-
 def _prepare_outputs(pair_set: ImagePairSet, matcher, pairs_path: Path, features_path: Path, matches_path: Path,
                      resize) -> dict:
-    """match_pairs' provenance attributes of both files plus this set's (and the matches' image order); existing
-    files must carry every one of them (hloc.check_predictions), new ones are created empty with them, so match_pairs
+    """match_pairs' provenance attributes of both files plus this set's (and the matches' image order); existing files
+    must carry every one of them (hloc.check_predictions), new ones are created empty with them, so match_pairs
     extends them."""
     from ..match_pairs import MatchPairsReport, plan_job
 
     plan = plan_job(pair_set.pairs, pairs_path, pair_set.image_dir, features_path, matches_path, matcher,
                     resize, MatchPairsReport())
     data_attrs = {"sam_data": str(pair_set.root.resolve()), "sam_data_sha256": pair_set.fingerprint}
-    order = {"sam_pair_order": pair_set.pair_order}
+    # one image order per matches file: match_pairs would read a pair stored the other way round inverted
     wanted = {features_path: {**plan.feature_attrs, **data_attrs},
-              matches_path: {**plan.match_attrs, **data_attrs, "sam_matcher": matcher.matcher_name}}
+              matches_path: {**plan.match_attrs, **data_attrs, "sam_matcher": matcher.matcher_name,
+                             "sam_pair_order": pair_set.pair_order}}
     for path, attrs in wanted.items():
         if path.exists():
             hloc.check_predictions(path, attrs)
-            if path == matches_path:
-                _check_pair_order(path, pair_set.pair_order)
         else:
-            attrs = {**attrs, **order} if path == matches_path else attrs
             path.parent.mkdir(parents=True, exist_ok=True)
             with atomic_output(path) as tmp, hloc.open_h5(tmp, "w") as f:
                 f.attrs.update(attrs)

@@ -238,6 +238,13 @@ class PoseSample:
     T_0to1: np.ndarray
 
 
+def reverse_samples(samples) -> Iterator[PoseSample]:
+    """Each sample in the other image order: images, names and intrinsics exchanged, T_0to1 inverted
+    (swap_pose_pair's change, on samples of any source)."""
+    for s in samples:
+        yield PoseSample(s.name1, s.name0, s.image1, s.image0, s.K1, s.K0, np.linalg.inv(s.T_0to1))
+
+
 def _load_resized(path: Path, resize: int | None):
     from ..io.images import read_image, resize_long_side
 

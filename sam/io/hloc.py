@@ -115,11 +115,16 @@ def root_attrs(path) -> dict:
         return {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
 
 
+# Attributes added after files were written: a file without one holds what it then always was.
+ATTRIBUTE_DEFAULTS = {"sam_pair_order": "forward"}
+
+
 def check_provenance(path, wanted: dict, what: str = "predictions", foreign_ok: bool = False) -> None:
     """ValueError unless the root attributes of the existing h5 `path` equal `wanted` (compared as text). A missing
-    key differs, except with `foreign_ok` (files without our attributes, e.g. written by hloc, are accepted): an
-    evaluation's predictions are reused only by the run that made them, match-pairs extends hloc's own files."""
-    have = root_attrs(path)
+    key differs (but for ATTRIBUTE_DEFAULTS), except with `foreign_ok` (files without our attributes, e.g. written by
+    hloc, are accepted): an evaluation's predictions are reused only by the run that made them, match-pairs extends
+    hloc's own files."""
+    have = {**ATTRIBUTE_DEFAULTS, **root_attrs(path)}
     diff = [k for k in wanted if (k in have or not foreign_ok) and str(have.get(k)) != str(wanted[k])]
     if diff:
         theirs = ", ".join(f"{k.removeprefix('sam_')}={have.get(k, '(none)')}" for k in diff)
