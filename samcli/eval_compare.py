@@ -1,4 +1,5 @@
-"""`samcli eval compare`: paired bootstrap of F1 differences between homography reports (sam.eval.bootstrap)."""
+"""`samcli eval compare`: paired bootstrap of the F1 differences between homography reports, or of the pose AUC
+differences between pose reports (sam.eval.bootstrap)."""
 from __future__ import annotations
 
 from typing import List
@@ -10,21 +11,32 @@ from .common import console, user_errors
 
 @user_errors
 def compare(
-    base: str = typer.Argument(..., metavar="BASE.json", help="The reference: an `eval homography` report, or reports "
-                               "joined by commas (their pairs pooled)."),
+    base: str = typer.Argument(..., metavar="BASE.json", help="The reference: an `eval homography` / `eval image-pairs` "
+                               "or an `eval pose` report, or reports joined by commas (their pairs pooled)."),
     others: List[str] = typer.Argument(..., metavar="OTHER.json", show_default=False,
                                        help="Reports of other matchers on the same pairs (joined by commas as BASE)."),
     draws: int = typer.Option(4000, "--draws", min=1, help="Bootstrap resamplings of the pairs."),
     seed: int = typer.Option(0, "--seed", help="Seed of the resampling."),
 ):
     """F1 of BASE with its bootstrap standard deviation, then each OTHER's F1 difference to BASE with its 95 % interval:
-    the pairs resampled with replacement, one draw for every report, F1 as `eval homography` computes it."""
-    from sam.eval.bootstrap import paired_bootstrap
+    the pairs resampled with replacement, one draw for every report, F1 as `eval homography` computes it. Pose
+    reports: the AUC at 5 / 10 / 20° instead. A pair pooled in both image orders is drawn as one."""
+    from sam.eval.bootstrap import paired_bootstrap, paired_pose_bootstrap, report_kind
 
-    r = paired_bootstrap(base, list(others), draws, seed)
+    def show(text: str):
+        console.print(text, highlight=False, markup=False, soft_wrap=True)
+
+    pose = report_kind(base.split(",")[0]) == "pose"
+    r = (paired_pose_bootstrap if pose else paired_bootstrap)(base, list(others), draws, seed)
     b = r["base"]
-    console.print(f"{b['name']}: F1 {b['f1']:.1f}, bootstrap sd {b['sd']:.2f} ({b['pairs']} pairs, {b['draws']} draws)",
-                  highlight=False, markup=False, soft_wrap=True)
+    count = f"{b['pairs']} pairs" + (f" in {b['rows']} rows" if b["rows"] != b["pairs"] else "") + f", {b['draws']} draws"
+    if not pose:
+        show(f"{b['name']}: F1 {b['f1']:.1f}, bootstrap sd {b['sd']:.2f} ({count})")
+        for o in r["others"]:
+            show(f"{o['name']}: {o['diff']:+.1f} F1, 95 % interval [{o['low']:+.1f}, {o['high']:+.1f}]")
+        return
+    show(f"{b['name']}: pose AUC@5/10/20 {' / '.join(f'{v:.1f}' for v in b['auc'])}, bootstrap sd "
+         f"{' / '.join(f'{v:.2f}' for v in b['sd'])} ({count})")
     for o in r["others"]:
-        console.print(f"{o['name']}: {o['diff']:+.1f} F1, 95 % interval [{o['low']:+.1f}, {o['high']:+.1f}]",
-                      highlight=False, markup=False, soft_wrap=True)
+        spans = " / ".join(f"[{lo:+.1f}, {hi:+.1f}]" for lo, hi in zip(o["low"], o["high"]))
+        show(f"{o['name']}: {' / '.join(f'{d:+.1f}' for d in o['diff'])} AUC@5/10/20, 95 % intervals {spans}")

@@ -100,3 +100,62 @@ def test_reports_joined_by_commas_are_pooled(tmp_path):
     assert f"F1 {summarize(first + second)['f1']:.1f}" in lines[0] and "(80 pairs" in lines[0]
     pooled_diff = summarize([dict(p, n_correct=p["n_pred"]) for p in first] + second)["f1"] - summarize(first + second)["f1"]
     assert f"{pooled_diff:+.1f} F1" in lines[1]
+
+
+def _swapped(per_pair: list[dict]) -> list[dict]:
+    """The rows of the same pairs with the images exchanged, as `--reversed` names them."""
+    return [dict(p, pair=" ".join(reversed(p["pair"].split(" ")))) for p in per_pair]
+
+
+def test_both_image_orders_of_a_pair_are_one_sample(tmp_path):
+    """A report pooled with its other image order holds each pair twice; the pair is drawn as one sample, so a twin
+    with the same numbers leaves F1 and its bootstrap spread exactly as they were (as 150 pairs, not 300)."""
+    rng = np.random.default_rng(3)
+    rows = [dict(p, pair=f"a{i}.png b{i}.png") for i, p in enumerate(_pairs(rng, 80))]
+    better = [dict(p, n_correct=p["n_pred"]) for p in rows]
+    fwd, rev = _report(tmp_path / "f.json", rows, data="set"), _report(tmp_path / "r.json", _swapped(rows), data="set")
+    bf, br = _report(tmp_path / "bf.json", better, data="set"), _report(tmp_path / "br.json", _swapped(better), data="set")
+    alone, both = paired_bootstrap(str(fwd), [str(bf)]), paired_bootstrap(f"{fwd},{rev}", [f"{bf},{br}"])
+    assert both["base"]["pairs"] == 80 and both["base"]["rows"] == 160
+    assert both["base"]["f1"] == pytest.approx(alone["base"]["f1"]) and both["base"]["sd"] == pytest.approx(alone["base"]["sd"])
+    assert both["others"][0]["low"] == pytest.approx(alone["others"][0]["low"])
+    assert "(80 pairs in 160 rows, 4000 draws)" in _run(f"{fwd},{rev}", f"{bf},{br}").stdout
+
+
+def _pose_report(path: Path, errors, source="data/parallax_val_m/index.npz") -> Path:
+    from sam.eval.pose import summarize_pose
+
+    rows = [{"name0": f"v{i}.png", "name1": f"w{i}.png", "error": float(e), "precision": 1.0, "matching_score": 1.0,
+             "matches": 10} for i, e in enumerate(errors)]
+    path.write_text(json.dumps({"task": "pose", "megadepth_index": source, "per_pair": rows,
+                                "summary": summarize_pose(rows)}))
+    return path
+
+
+def test_compare_pose_reports_gives_the_eval_auc_and_intervals(tmp_path):
+    """Pose reports: eval pose's exact AUC@5/10/20 of BASE, and each OTHER's differences with their intervals; a
+    report pooled with its other image order is the AUC of all its rows, over as many pairs; a homography report
+    beside a pose one is refused."""
+    from sam.eval.bootstrap import paired_pose_bootstrap
+    from sam.eval.pose import summarize_pose
+
+    rng = np.random.default_rng(4)
+    errors = rng.exponential(8.0, 60)
+    errors[::9] = np.inf  # failed estimates
+    base, better = _pose_report(tmp_path / "a.json", errors), _pose_report(tmp_path / "b.json", errors * 0.5)
+    r = _run(base, better)
+    assert r.exit_code == 0, r.output
+    want = json.loads(base.read_text())["summary"]["auc"]
+    assert f"pose AUC@5/10/20 {want['5']:.1f} / {want['10']:.1f} / {want['20']:.1f}" in r.stdout
+    lib = paired_pose_bootstrap(str(base), [str(better)])
+    assert lib["base"]["auc"] == pytest.approx([want[k] for k in ("5", "10", "20")])
+    assert all(lo > 0 and lo <= d <= hi for d, lo, hi in zip(*(lib["others"][0][k] for k in ("diff", "low", "high"))))
+    doc = json.loads(base.read_text())
+    doc["per_pair"] = [dict(p, name0=p["name1"], name1=p["name0"]) for p in doc["per_pair"]]
+    (tmp_path / "a_rev.json").write_text(json.dumps(doc))
+    both = paired_pose_bootstrap(f"{base},{tmp_path / 'a_rev.json'}", [f"{base},{tmp_path / 'a_rev.json'}"])
+    pooled = summarize_pose(doc["per_pair"] * 2)["auc"]
+    assert both["base"]["auc"] == pytest.approx([pooled[k] for k in ("5", "10", "20")])
+    assert both["base"]["pairs"] == 60 and both["base"]["rows"] == 120 and both["others"][0]["high"] == [0.0] * 3
+    homography = _report(tmp_path / "h.json", _pairs(rng))
+    _one_line_error(_run(base, homography), "is not an eval pose report")
