@@ -14,9 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from .metrics import f1_score, pair_precision_recall, pose_auc
+from .pose import THRESHOLDS as POSE_THRESHOLDS
 from .report import load_report
-
-POSE_THRESHOLDS = (5, 10, 20)  # sam.eval.pose.THRESHOLDS
 
 
 def _homography_rows(path: str, doc: dict) -> tuple[list, list, list]:

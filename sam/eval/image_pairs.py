@@ -52,11 +52,7 @@ class ImagePairSet:
     pairs: list
     homographies: dict
     fingerprint: str
-    reversed: bool = False  # each pair's images exchanged (reverse_pair_set)
-
-    @property
-    def pair_order(self) -> str:
-        return "reversed" if self.reversed else "forward"
+    pair_order: str = "forward"  # "reversed": each pair's images exchanged (reverse_pair_set)
 
 
 def read_image_pair_set(data) -> ImagePairSet:
@@ -90,7 +86,8 @@ def reverse_pair_set(pair_set: ImagePairSet) -> ImagePairSet:
     for n0, n1 in pair_set.pairs:
         H = np.linalg.inv(pair_set.homographies[(n0, n1)])
         homographies[(n1, n0)] = H / H[2, 2]
-    return replace(pair_set, pairs=pairs, homographies=homographies, reversed=not pair_set.reversed)
+    order = "forward" if pair_set.pair_order == "reversed" else "reversed"
+    return replace(pair_set, pairs=pairs, homographies=homographies, pair_order=order)
 
 
 # ---------------------------------------------------------------- the matcher, as match_pairs calls it
@@ -186,7 +183,7 @@ def predict_image_pairs(pair_set: ImagePairSet, matcher, features_path, matches_
     with tempfile.TemporaryDirectory(prefix="sam-matcher-card-") as card_dir:
         pm = pipeline_matcher(matcher, Path(card_dir))
         pairs_path = pair_set.pairs_path
-        if pair_set.reversed:  # match_pairs reads its pairs from a file
+        if pair_set.pair_order == "reversed":  # match_pairs reads its pairs from a file
             pairs_path = write_pairs(Path(card_dir) / "pairs_reversed.txt", pair_set.pairs)
         attrs = _prepare_outputs(pair_set, pm, pairs_path, features_path, matches_path, resize)
         report = match_pairs(pairs_path, pair_set.image_dir, features_path, matches_path, matcher=pm,
