@@ -109,7 +109,7 @@ def _swapped(per_pair: list[dict]) -> list[dict]:
 
 def test_both_image_orders_of_a_pair_are_one_sample(tmp_path):
     """A report pooled with its other image order holds each pair twice; the pair is drawn as one sample, so a twin
-    with the same numbers leaves F1 and its bootstrap spread exactly as they were (as 150 pairs, not 300)."""
+    with the same numbers leaves F1 and its bootstrap spread exactly as they were (as 80 pairs, not 160)."""
     rng = np.random.default_rng(3)
     rows = [dict(p, pair=f"a{i}.png b{i}.png") for i, p in enumerate(_pairs(rng, 80))]
     better = [dict(p, n_correct=p["n_pred"]) for p in rows]
