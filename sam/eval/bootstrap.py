@@ -130,9 +130,8 @@ def paired_bootstrap(base: str, others: list[str], draws: int = 4000, seed: int 
     b, rows = _bootstrap(base, others, "homography", f1_of_means, draws, seed)
     return {"base": {"name": b["name"], "f1": float(b["value"]), "sd": float(b["sd"]), "pairs": b["pairs"],
                      "rows": b["rows"], "draws": draws},
-            "others": [{"name": r["name"], **{k: float(r[v]) for k, v in
-                                              (("f1", "value"), ("diff", "diff"), ("low", "low"), ("high", "high"))}}
-                       for r in rows]}
+            "others": [{"name": r["name"], "f1": float(r["value"]), "diff": float(r["diff"]), "low": float(r["low"]),
+                        "high": float(r["high"])} for r in rows]}
 
 
 def paired_pose_bootstrap(base: str, others: list[str], draws: int = 4000, seed: int = 0) -> dict:
