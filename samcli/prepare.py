@@ -229,3 +229,27 @@ def capture_pairs(
         err_console.print(f"[yellow]notice:[/] skipped {len(report['too_small'])} images under 640x480 and "
                           f"{len(report['duplicates'])} copies of another (capture.json lists them)", highlight=False, soft_wrap=True)
     console.print(f"{report['pairs']} pairs of {report['photos']} photos -> {out}")
+
+
+@app.command("capture-training")
+@user_errors
+def capture_training(
+    data: Path = typer.Option(..., "--data", help="Capture set (samcli prepare capture-pairs) of training photos."),
+    out: Path = typer.Option(..., "--out", help="Output pair h5, for `samcli prepare teacher` and `samcli train --data`."),
+    num_keypoints: int = typer.Option(512, "--num-keypoints", min=1),
+    features: str = typer.Option("aliked", "--features", help="rootsift | sift | aliked | xfeat | superpoint"),
+    workers: int = typer.Option(1, "--workers", min=1),
+    own_size: bool = typer.Option(False, "--own-size", help="Extract at the images' own size instead of as `samcli match` does."),
+    superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights"),
+    overwrite: bool = typer.Option(False, "--overwrite"),
+):
+    """A capture set's pairs as training pairs: features, true homography, ground truth (camera-like changes the
+    homography sampler does not draw)."""
+    from sam.data.prepare import pair_file_from_capture
+
+    with progress_bar() as bar:
+        task = bar.add_task("capture pairs -> pair file", total=None, info="")
+        report = pair_file_from_capture(data, out, num_keypoints, features, workers, not own_size,
+                                        str(superpoint_weights) if superpoint_weights else None, overwrite,
+                                        progress=lambda: bar.advance(task))
+    console.print(f"{report['pairs']} pairs -> {out}")

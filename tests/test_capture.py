@@ -347,6 +347,56 @@ def test_theta_sweep_equals_runs_at_each_theta(hard_set, tmp_path):
 
 
 # ---------------------------------------------------------------- bad input
+def test_capture_training_pairs_carry_the_true_homography(geo_set, tmp_path):
+    """`prepare capture-training`: each pair's features are the extractor's on its JPEG images (as matched), the ground
+    truth is mutual and within the positive radius under the set's H, every view keeps its own size, and the file
+    reads as training pairs."""
+    from sam.data.pairs import PairDataset, collate, to_model_input
+    from sam.data.prepare import pair_file_from_capture
+    from sam.features import build_extractor
+    from sam.geometry import warp_points
+    from sam.io.images import read_image
+
+    out = tmp_path / "train.h5"
+    r = invoke("prepare", "capture-training", "--data", geo_set[0], "--out", out, "--features", "rootsift",
+               "--num-keypoints", K)
+    assert r.exit_code == 0, r.output
+    pairs = capture.hloc.read_pairs(geo_set[0] / capture.PAIRS_FILE)
+    homographies = capture.read_homographies(geo_set[0] / capture.HOMOGRAPHIES_FILE, pairs)
+    photo_of = {(p["name0"], p["name1"]): p["photo"] for p in json.loads((geo_set[0] / capture.SETTINGS_FILE).read_text())["pairs"]}
+    extractor = build_extractor("rootsift", K, as_matched=True)
+    data = PairDataset(out)
+    assert len(data) == len(pairs)
+    matched = 0
+    with h5py.File(out) as f:
+        sources = [f["pairs"][k].attrs["source"] for k in sorted(f["pairs"])]
+    for i, (n0, n1) in enumerate(pairs):
+        item = data[i]
+        assert sources[i] == photo_of[(n0, n1)]
+        np.testing.assert_allclose(item["H_0to1"].numpy(), homographies[(n0, n1)])
+        for side, name in enumerate((n0, n1)):
+            img = read_image(geo_set[0] / capture.IMAGES_DIR / name)
+            assert item[f"image_size{side}"].tolist() == [img.shape[1], img.shape[0]]
+            feats = extractor.extract(img)
+            n = len(feats.keypoints)
+            np.testing.assert_array_equal(item[f"keypoints{side}"][:n].numpy(), feats.keypoints)
+            assert (item[f"scores{side}"][n:] == 0).all()  # the padding
+        gt0, gt1 = item["gt_matches0"].numpy(), item["gt_matches1"].numpy()
+        pos = np.flatnonzero(gt0 >= 0)
+        assert (gt1[gt0[pos]] == pos).all()
+        err = np.linalg.norm(warp_points(item["keypoints0"][pos].numpy(), homographies[(n0, n1)])
+                             - item["keypoints1"][gt0[pos]].numpy(), axis=1)
+        assert (err < 3.0).all()
+        matched += len(pos)
+    assert matched > 10 * len(pairs)  # exact geometry, no photometric change: many true matches
+    batch = to_model_input(collate([data[0], data[1]]))
+    assert batch["image1"]["image_size"].shape == (2, 2)
+    with pytest.raises(FileExistsError, match="exists"):
+        pair_file_from_capture(geo_set[0], out, K, "rootsift")
+    one_line_error(invoke("prepare", "capture-training", "--data", tmp_path, "--out", tmp_path / "o.h5",
+                          "--features", "rootsift"), "not a capture set")
+
+
 def test_prepare_bad_input(tmp_path, photos, geo_set):
     one_line_error(invoke("prepare", "capture-pairs", "--images", tmp_path / "nowhere", "--out", tmp_path / "o"),
                    "image folder not found")

@@ -25,7 +25,8 @@ import torch
 
 from ..cancel import check_cancelled
 from ..features import build_extractor
-from ..features.base import SHAPE_FIELDS
+from ..features.base import SHAPE_FIELDS, pair_shape_arrays
+from ..geometry import homography_ground_truth
 from ..io.atomic import atomic_output
 from ..io.images import ImageError, list_images, read_image
 from .homography import HomographyConfig, make_pair
@@ -187,9 +188,10 @@ def add_scale_ori(src, dst, workers: int = 1, max_pairs: int | None = None, prog
 
 
 def _write_pair(group: h5py.Group, pair: dict, source: str, store_images: bool):
-    for key in ("H_0to1", "H_src0", "H_src1", "keypoints0", "keypoints1", "scores0", "scores1", "gt_matches0", "gt_matches1",
-                *(k for k in SHAPE_KEYS if k in pair)):
-        group.create_dataset(key, data=pair[key])
+    for key in ("H_0to1", "H_src0", "H_src1", "image_size0", "image_size1", "keypoints0", "keypoints1", "scores0", "scores1",
+                "gt_matches0", "gt_matches1", *SHAPE_KEYS):
+        if key in pair:  # H_src0/1: drawn pairs; image_size0/1: pairs of images of their own size (capture pairs)
+            group.create_dataset(key, data=pair[key])
     for key in ("descriptors0", "descriptors1"):
         group.create_dataset(key, data=pair[key].astype(np.float16))
     if store_images:
@@ -229,6 +231,61 @@ def write_pairs(out: Path, images: list[Path], num_pairs: int, num_keypoints: in
         if written == 0:
             raise ImageError("no readable images: nothing written")
     return {"pairs": written, "skipped_images": sorted(skipped_images)}
+
+
+def _capture_one(task):
+    """One pair of a capture set -> (index, photo, pair dict as make_pair gives it, with image_size0/1)."""
+    index, path0, path1, H_0to1, source, seed = task
+    ex, num_keypoints = _WORKER["extractor"], _WORKER["num_keypoints"]
+    rng = np.random.default_rng([seed, index])  # the padding keypoints
+    images = [read_image(p, grayscale=True) for p in (path0, path1)]
+    feats = [ex.extract(img, pad_to=num_keypoints, rng=rng) for img in images]
+    cfg = HomographyConfig()
+    gt0, gt1 = homography_ground_truth(feats[0].keypoints, feats[1].keypoints, H_0to1, cfg.positive_px, cfg.negative_px)
+    pair = {"H_0to1": H_0to1, "gt_matches0": gt0, "gt_matches1": gt1, **pair_shape_arrays(*feats)}
+    for i, (f, img) in enumerate(zip(feats, images)):
+        pair.update({f"keypoints{i}": f.keypoints, f"scores{i}": f.scores, f"descriptors{i}": f.descriptors,
+                     f"image_size{i}": np.array([img.shape[1], img.shape[0]], np.float32)})
+    return index, source, pair
+
+
+def pair_file_from_capture(capture_dir, out, num_keypoints: int = 512, features: str = "aliked", workers: int = 1,
+                           as_matched: bool = True, superpoint_weights: str | None = None, overwrite: bool = False,
+                           progress=None) -> dict:
+    """A training pair file (this module's schema) of a capture set (`samcli prepare capture-pairs`): each pair's
+    JPEG images, their features (`as_matched`: as `samcli match` extracts them) padded to `num_keypoints`, the set's
+    true homography, and ground truth at the homography pairs' radii; each view's own size in image_size0/1. For
+    training on camera-like changes (tilt, zoom to 2x, exposure, blur, noise, JPEG) that the homography sampler does
+    not draw. Returns counts."""
+    from .capture import IMAGES_DIR, PAIRS_FILE, SETTINGS_FILE, read_homographies
+    from ..io import hloc
+
+    capture_dir, out = Path(capture_dir), Path(out)
+    if not (capture_dir / PAIRS_FILE).is_file():
+        raise FileNotFoundError(f"{capture_dir} has no {PAIRS_FILE}: not a capture set (samcli prepare capture-pairs)")
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"{out} exists (use --overwrite to replace it)")
+    pairs = hloc.read_pairs(capture_dir / PAIRS_FILE)
+    homographies = read_homographies(capture_dir / "homographies.h5", pairs)
+    settings = json.loads((capture_dir / SETTINGS_FILE).read_text())
+    photo_of = {(r["name0"], r["name1"]): r["photo"] for r in settings["pairs"]}
+    seed = int(settings["seed"])
+    tasks = [(i, str(capture_dir / IMAGES_DIR / n0), str(capture_dir / IMAGES_DIR / n1), homographies[(n0, n1)],
+              photo_of[(n0, n1)], seed) for i, (n0, n1) in enumerate(pairs)]
+    init = (features, num_keypoints, HomographyConfig().to_dict(), superpoint_weights, as_matched)
+    sampler = {"capture_set": str(capture_dir), "strength": settings["strength"], "capture": settings["config"]}
+    with atomic_output(out) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs.update(schema_version=SCHEMA_VERSION, features=features, num_keypoints=num_keypoints,
+                       sampler=json.dumps(sampler), seed=seed, split="train",
+                       extraction="as-matched" if as_matched else "own-size")
+        group = f.create_group("pairs")
+        for index, source, pair in _run(_capture_one, tasks, init, workers, chunksize=1):
+            if index == 0:
+                f.attrs["descriptor_dim"] = pair["descriptors0"].shape[1]
+            _write_pair(group.create_group(f"{index:07d}"), pair, source, store_images=False)
+            if progress:
+                progress()
+    return {"pairs": len(tasks)}
 
 
 def prepare_homography(image_dirs, out, num_pairs, num_keypoints=512, features="rootsift", seed=0, workers=1,
