@@ -346,7 +346,6 @@ def test_theta_sweep_equals_runs_at_each_theta(hard_set, tmp_path):
     assert not any((tmp_path / f"{n}.json").exists() for n in ("low", "nn", "bad"))
 
 
-# ---------------------------------------------------------------- bad input
 def test_capture_training_pairs_carry_the_true_homography(geo_set, tmp_path):
     """`prepare capture-training`: each pair's features are the extractor's on its JPEG images (as matched), the ground
     truth is mutual and within the positive radius under the set's H, every view keeps its own size, and the file
@@ -397,6 +396,7 @@ def test_capture_training_pairs_carry_the_true_homography(geo_set, tmp_path):
                           "--features", "rootsift"), "not a capture set")
 
 
+# ---------------------------------------------------------------- bad input
 def test_prepare_bad_input(tmp_path, photos, geo_set):
     one_line_error(invoke("prepare", "capture-pairs", "--images", tmp_path / "nowhere", "--out", tmp_path / "o"),
                    "image folder not found")

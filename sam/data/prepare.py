@@ -240,7 +240,7 @@ def _capture_one(task):
     rng = np.random.default_rng([seed, index])  # the padding keypoints
     images = [read_image(p, grayscale=True) for p in (path0, path1)]
     feats = [ex.extract(img, pad_to=num_keypoints, rng=rng) for img in images]
-    cfg = HomographyConfig()
+    cfg = _WORKER["cfg"]  # the default sampler's: only its ground-truth radii
     gt0, gt1 = homography_ground_truth(feats[0].keypoints, feats[1].keypoints, H_0to1, cfg.positive_px, cfg.negative_px)
     pair = {"H_0to1": H_0to1, "gt_matches0": gt0, "gt_matches1": gt1, **pair_shape_arrays(*feats)}
     for i, (f, img) in enumerate(zip(feats, images)):
@@ -257,7 +257,7 @@ def pair_file_from_capture(capture_dir, out, num_keypoints: int = 512, features:
     true homography, and ground truth at the homography pairs' radii; each view's own size in image_size0/1. For
     training on camera-like changes (tilt, zoom to 2x, exposure, blur, noise, JPEG) that the homography sampler does
     not draw. Returns counts."""
-    from .capture import IMAGES_DIR, PAIRS_FILE, SETTINGS_FILE, read_homographies
+    from .capture import HOMOGRAPHIES_FILE, IMAGES_DIR, PAIRS_FILE, SETTINGS_FILE, read_homographies
     from ..io import hloc
 
     capture_dir, out = Path(capture_dir), Path(out)
@@ -266,7 +266,7 @@ def pair_file_from_capture(capture_dir, out, num_keypoints: int = 512, features:
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} exists (use --overwrite to replace it)")
     pairs = hloc.read_pairs(capture_dir / PAIRS_FILE)
-    homographies = read_homographies(capture_dir / "homographies.h5", pairs)
+    homographies = read_homographies(capture_dir / HOMOGRAPHIES_FILE, pairs)
     settings = json.loads((capture_dir / SETTINGS_FILE).read_text())
     photo_of = {(r["name0"], r["name1"]): r["photo"] for r in settings["pairs"]}
     seed = int(settings["seed"])
