@@ -163,6 +163,8 @@ def synthetic_scene(
     size: Tuple[int, int] = typer.Option((640, 480), "--size", help="Image width and height."),
     name: str = typer.Option("synthetic", "--name", help="Scene name (folder below OUT)."),
     textures: str = typer.Option("auto", "--textures", help="auto (system wallpapers, else procedural) | procedural | a photo folder."),
+    photometric: Optional[str] = typer.Option(None, "--photometric", help="Degrade every view as a camera would "
+                                              "(exposure, tone, blur, noise; JPEG): moderate | hard, the capture-pairs presets."),
     overwrite: bool = typer.Option(False, "--overwrite"),
 ):
     """Render a small textured scene with exact depth and poses (images, depth .h5, COLMAP model, scene_info, GT pairs)."""
@@ -174,7 +176,8 @@ def synthetic_scene(
         raise ValueError(f"--out {out} is a file: give a folder")
     with progress_bar() as bar:
         task = bar.add_task("views", total=views, info="")
-        report = make_scene(out, views, seed, tuple(size), name, textures, overwrite=overwrite, progress=lambda: bar.advance(task))
+        report = make_scene(out, views, seed, tuple(size), name, textures, overwrite=overwrite,
+                            progress=lambda: bar.advance(task), photometric=photometric)
     ov = np.minimum(report["overlap"], report["overlap"].T)
     off = ov[~np.eye(len(ov), dtype=bool)]
     span = f"overlap {off.min():.2f}..{off.max():.2f}" if len(off) else "one view"

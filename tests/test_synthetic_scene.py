@@ -91,3 +91,46 @@ def test_cli(tmp_path):
     assert again.exit_code == 1 and "exists" in again.output and "Traceback" not in again.output
     bad = runner.invoke(app, ["prepare", "synthetic-scene", "--out", str(tmp_path / "x"), "--textures", str(tmp_path / "none")])
     assert bad.exit_code == 1 and "not found" in bad.output
+
+
+def test_photometric_scene_keeps_the_geometry_and_degrades_every_view(scene, tmp_path):
+    """--photometric: the same cameras, depth maps, 3D points and GT pairs as the clean scene of the same seed;
+    the views are JPEGs of the clean renders through the recorded camera degradations."""
+    import json
+
+    import cv2
+
+    from sam.data.capture import degrade_image
+    from sam.data.depth import relative_pose
+
+    clean_out, clean = scene
+    report = make_scene(tmp_path, views=5, seed=0, size=SIZE, textures="procedural", photometric="hard")
+    assert report["points3D"] == clean["points3D"] and np.array_equal(report["overlap"], clean["overlap"])
+    a, b = (load_scene_info(o / "scene_info" / "synthetic.npz", o) for o in (clean_out, tmp_path))
+    np.testing.assert_array_equal(a.poses, b.poses)
+    assert [p.replace(".png", ".jpg") for p in a.image_paths] == list(b.image_paths)
+    for k in range(5):
+        np.testing.assert_array_equal(read_depth(clean_out / a.depth_paths[k]), read_depth(tmp_path / b.depth_paths[k]))
+    gt_lines = (tmp_path / "synthetic" / "pairs_gt.txt").read_text().splitlines()
+    assert gt_lines == [l.replace(".png", ".jpg") for l in (clean_out / "synthetic" / "pairs_gt.txt").read_text().splitlines()]
+    name0, name1, *vals = gt_lines[0].split()
+    np.testing.assert_allclose(np.array(vals[20:], float).reshape(4, 4), relative_pose(b.poses[int(name0[5:8])],
+                               b.poses[int(name1[5:8])]), atol=1e-8)   # the JPEG names still index the right cameras
+
+    meta = json.loads((tmp_path / "synthetic" / "scene.json").read_text())
+    assert meta["photometric"] == "hard" and len(meta["degradations"]) == 5
+    assert len({round(d["ev"], 6) for d in meta["degradations"]}) == 5          # each view its own exposure
+    for k, params in enumerate(meta["degradations"]):
+        rendered = cv2.imread(str(clean_out / a.image_paths[k]), cv2.IMREAD_GRAYSCALE)
+        stored = cv2.imread(str(tmp_path / b.image_paths[k]), cv2.IMREAD_GRAYSCALE)
+        expected = degrade_image(rendered, params).astype(np.float32)
+        assert not np.array_equal(stored, rendered)
+        # the stored JPEG is the degraded render up to JPEG's error at the drawn quality
+        assert np.abs(stored.astype(np.float32) - expected).mean() < 6 + (95 - params["jpeg_quality"]) / 5
+        assert np.corrcoef(stored.ravel(), expected.ravel())[0, 1] > 0.9
+
+
+def test_photometric_strength_is_checked_before_any_work(tmp_path):
+    result = CliRunner().invoke(app, ["prepare", "synthetic-scene", "--out", str(tmp_path / "s"), "--photometric", "extreme"])
+    assert result.exit_code == 1 and "unknown strength 'extreme'" in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "s").exists()

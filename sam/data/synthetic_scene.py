@@ -3,15 +3,18 @@
 Textured planes (ground, walls, two boxes, and a wall behind the cameras) are rendered by plane-induced
 homographies (cv2.warpPerspective, 2x supersampled) with a per-pixel z-buffer, so depth maps and poses are
 exact. Views go round the scene from high to low overlap with view 0; the last view looks away (no overlap).
+With `photometric` ("moderate" | "hard", the capture presets of `sam.data.capture`) every view is also degraded
+as a camera would (exposure, tone curve, defocus, motion blur, noise) and written as JPEG at a drawn quality: the
+geometry stays exact, the pixels look like capture rather than like a render.
 
 OUT/
   scene_info/NAME.npz                     D2-Net-style scene info (string arrays, no pickle)
-  NAME/dense0/imgs/view_XXX.png           grayscale images
+  NAME/dense0/imgs/view_XXX.png           grayscale images (view_XXX.jpg with `photometric`)
   NAME/dense0/depths/view_XXX.h5          dataset "depth" float32 [H, W], 0 = no surface (sky)
   NAME/dense0/sparse/*.txt                COLMAP text model (PINHOLE cameras, COLMAP pixel convention)
   NAME/pairs_gt.txt                       SuperGlue pairs `name0 name1 0 0 K0 K1 T_0to1` (pairs with
                                           overlap > 0.1; K in OpenCV pixel convention, names below imgs/)
-  NAME/scene.json                         cameras, planes, textures, seed
+  NAME/scene.json                         cameras, planes, textures, seed, each view's degradation
 """
 from __future__ import annotations
 
@@ -26,6 +29,7 @@ import numpy as np
 from ..io.atomic import atomic_output, write_bytes_atomic, write_text_atomic
 from ..io.images import IMAGE_EXTENSIONS, ImageError, read_image
 from . import colmap
+from .capture import capture_config, degrade_image, encode_jpeg, sample_photometric
 from .depth import relative_pose, sample_depth
 from .prepare import source_group
 from .megadepth import SceneInfo, overlap_matrix, save_scene_info
@@ -335,8 +339,9 @@ def observe(points: np.ndarray, view: View, depth: np.ndarray, tolerance: float 
 # ---------------------------------------------------------------- the whole scene on disk
 def make_scene(out, views: int = 6, seed: int = 0, size=(640, 480), name: str = "synthetic", textures: str = "auto",
                point_density: float = 40.0, cameras: list[View] | None = None, overwrite: bool = False,
-               progress=None) -> dict:
-    """Render the scene into `out` (layout in the module docstring). Returns a summary with the overlap matrix."""
+               progress=None, photometric: str | None = None) -> dict:
+    """Render the scene into `out` (layout in the module docstring). Returns a summary with the overlap matrix.
+    photometric: None (clean PNG renders) or a capture strength ("moderate", "hard") each view is degraded by."""
     import h5py
 
     out = Path(out)
@@ -348,7 +353,10 @@ def make_scene(out, views: int = 6, seed: int = 0, size=(640, 480), name: str = 
     W, H = size
     if W < 32 or H < 32:
         raise ValueError(f"image size {W}x{H} is too small (32x32 at least)")
+    camera_cfg = capture_config(photometric) if photometric else None  # unknown strengths fail before any work
     rng = np.random.default_rng(seed)
+    # the degradations draw from their own stream, so a scene's geometry and textures do not depend on them
+    photo_rng = np.random.default_rng([seed, 1])
     tex, tex_names = load_textures(6, rng, textures)
     planes = build_planes(tex, rng)
     cams = cameras or default_cameras(views, size, rng)
@@ -356,12 +364,16 @@ def make_scene(out, views: int = 6, seed: int = 0, size=(640, 480), name: str = 
     for sub in ("imgs", "depths", "sparse"):
         (dense / sub).mkdir(parents=True, exist_ok=True)
     points = surface_points(planes, point_density, rng)
-    model_views, depth_paths, image_paths, observations = [], [], [], []
+    model_views, depth_paths, image_paths, observations, degradations = [], [], [], [], []
     for k, view in enumerate(cams):
         img, depth = render(planes, view)
-        fname = f"view_{k:03d}.png"
-        ok, buf = cv2.imencode(".png", img)
-        write_bytes_atomic(dense / "imgs" / fname, buf.tobytes())
+        if camera_cfg is None:
+            fname, data = f"view_{k:03d}.png", cv2.imencode(".png", img)[1].tobytes()
+        else:
+            params = sample_photometric(camera_cfg, photo_rng)
+            fname, data = f"view_{k:03d}.jpg", encode_jpeg(degrade_image(img, params), params["jpeg_quality"])
+            degradations.append(params)
+        write_bytes_atomic(dense / "imgs" / fname, data)
         with atomic_output(dense / "depths" / f"view_{k:03d}.h5") as tmp, h5py.File(tmp, "w") as f:
             f.create_dataset("depth", data=depth, compression="gzip", compression_opts=1)
         ids, pix = observe(points, view, depth)
@@ -392,12 +404,12 @@ def make_scene(out, views: int = 6, seed: int = 0, size=(640, 480), name: str = 
             if min(overlap[i, j], overlap[j, i]) > PAIR_MIN_OVERLAP:
                 T01 = relative_pose(cams[i].T, cams[j].T)
                 vals = [*cams[i].K.ravel(), *cams[j].K.ravel(), *T01.ravel()]
-                lines.append(f"view_{i:03d}.png view_{j:03d}.png 0 0 " + " ".join(f"{v:.10g}" for v in vals))
+                lines.append(f"{model_views[i].name} {model_views[j].name} 0 0 " + " ".join(f"{v:.10g}" for v in vals))
     write_text_atomic(scene_dir / "pairs_gt.txt", "\n".join(lines) + ("\n" if lines else ""))
     meta = {"name": name, "seed": seed, "size": list(size), "textures": tex_names,
             "cameras": [{"K": v.K.tolist(), "T_world_to_cam": v.T.tolist()} for v in cams],
             "planes": [{"name": p.name, "origin": p.origin.tolist(), "u": p.u.tolist(), "v": p.v.tolist()} for p in planes],
-            "overlap": overlap.tolist()}
+            "overlap": overlap.tolist(), "photometric": photometric, "degradations": degradations}
     write_text_atomic(scene_dir / "scene.json", json.dumps(meta, indent=1) + "\n")
     return {"scene_dir": scene_dir, "views": len(cams), "points3D": len(used), "pairs_gt": len(lines),
             "overlap": overlap, "textures": tex_names}
