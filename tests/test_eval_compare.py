@@ -124,12 +124,12 @@ def test_both_image_orders_of_a_pair_are_one_sample(tmp_path):
 
 def _pose_report(path: Path, errors, source="data/parallax_val_m/index.npz") -> Path:
     from sam.eval.pose import summarize_pose
+    from sam.eval.report import save_report
 
     rows = [{"name0": f"v{i}.png", "name1": f"w{i}.png", "error": float(e), "precision": 1.0, "matching_score": 1.0,
              "matches": 10} for i, e in enumerate(errors)]
-    path.write_text(json.dumps({"task": "pose", "megadepth_index": source, "per_pair": rows,
-                                "summary": summarize_pose(rows)}))
-    return path
+    # written as eval pose writes it: a failed estimate's infinite error becomes null
+    return save_report({"task": "pose", "megadepth_index": source, "per_pair": rows, "summary": summarize_pose(rows)}, path)
 
 
 def test_compare_pose_reports_gives_the_eval_auc_and_intervals(tmp_path):
@@ -154,7 +154,8 @@ def test_compare_pose_reports_gives_the_eval_auc_and_intervals(tmp_path):
     doc["per_pair"] = [dict(p, name0=p["name1"], name1=p["name0"]) for p in doc["per_pair"]]
     (tmp_path / "a_rev.json").write_text(json.dumps(doc))
     both = paired_pose_bootstrap(f"{base},{tmp_path / 'a_rev.json'}", [f"{base},{tmp_path / 'a_rev.json'}"])
-    pooled = summarize_pose(doc["per_pair"] * 2)["auc"]
+    pooled = summarize_pose([{"error": e, "precision": 1.0, "matching_score": 1.0, "matches": 10}
+                             for e in np.concatenate([errors, errors])])["auc"]
     assert both["base"]["auc"] == pytest.approx([pooled[k] for k in ("5", "10", "20")])
     assert both["base"]["pairs"] == 60 and both["base"]["rows"] == 120 and both["others"][0]["high"] == [0.0] * 3
     homography = _report(tmp_path / "h.json", _pairs(rng))

@@ -37,7 +37,9 @@ def _pose_rows(path: str, doc: dict) -> tuple[list, list, list]:
         raise ValueError(f"{path} is not an eval pose report")
     source = str(doc.get("megadepth_index") or doc.get("pairs"))
     try:
-        return [float(p["error"]) for p in rows], [source] * len(rows), [(p["name0"], p["name1"]) for p in rows]
+        # a failed estimate's error is infinite, which reports store as null (JSON has no inf)
+        errors = [np.inf if p["error"] is None else float(p["error"]) for p in rows]
+        return errors, [source] * len(rows), [(p["name0"], p["name1"]) for p in rows]
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"{path} is not an eval pose report: a pair without {e}") from None
 
