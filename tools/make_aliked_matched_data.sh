@@ -20,6 +20,8 @@ OUT=${OUT:-data/matched}
 SCENES_DIR=${SCENES_DIR:-data/parallax_m}
 PHOTOMETRIC=${PHOTOMETRIC:-}
 [ -d data/train_photos ] && [ -d data/val_photos ] || { echo "error: no photo split: run tools/make_aliked_data.sh first" >&2; exit 1; }
+# existing scenes are skipped, so degraded ones need a folder of their own, not the clean scenes' folder
+[ -z "$PHOTOMETRIC" ] || [ "$SCENES_DIR" != data/parallax_m ] || { echo "error: PHOTOMETRIC needs its own SCENES_DIR (data/parallax_m holds the clean scenes)" >&2; exit 1; }
 mkdir -p "$OUT" "$SCENES_DIR"
 for s in data/parallax_m/scene*; do  # the rendered scenes are the same whatever the extraction
   [ -n "$PHOTOMETRIC" ] || [ "$SCENES_DIR" = data/parallax_m ] || [ -e "$SCENES_DIR/${s##*/}" ] || ln -s "$(realpath "$s")" "$SCENES_DIR/"

@@ -367,14 +367,15 @@ def make_scene(out, views: int = 6, seed: int = 0, size=(640, 480), name: str = 
     model_views, depth_paths, image_paths, observations, degradations = [], [], [], [], []
     for k, view in enumerate(cams):
         img, depth = render(planes, view)
+        stem = f"view_{k:03d}"
         if camera_cfg is None:
-            fname, data = f"view_{k:03d}.png", cv2.imencode(".png", img)[1].tobytes()
+            fname, data = f"{stem}.png", cv2.imencode(".png", img)[1].tobytes()
         else:
             params = sample_photometric(camera_cfg, photo_rng)
-            fname, data = f"view_{k:03d}.jpg", encode_jpeg(degrade_image(img, params), params["jpeg_quality"])
+            fname, data = f"{stem}.jpg", encode_jpeg(degrade_image(img, params), params["jpeg_quality"])
             degradations.append(params)
         write_bytes_atomic(dense / "imgs" / fname, data)
-        with atomic_output(dense / "depths" / f"view_{k:03d}.h5") as tmp, h5py.File(tmp, "w") as f:
+        with atomic_output(dense / "depths" / f"{stem}.h5") as tmp, h5py.File(tmp, "w") as f:
             f.create_dataset("depth", data=depth, compression="gzip", compression_opts=1)
         ids, pix = observe(points, view, depth)
         observations.append(ids)
@@ -383,7 +384,7 @@ def make_scene(out, views: int = 6, seed: int = 0, size=(640, 480), name: str = 
         model_views.append(colmap.ModelView(fname, (int(view.size[0]), int(view.size[1])), K_pixel_centres, view.T,
                                             ids + 1, pix + 0.5))
         image_paths.append(str((dense / "imgs" / fname).relative_to(out)))
-        depth_paths.append(str((dense / "depths" / f"view_{k:03d}.h5").relative_to(out)))
+        depth_paths.append(str((dense / "depths" / f"{stem}.h5").relative_to(out)))
         if progress:
             progress()
     used = np.unique(np.concatenate(observations)) if observations else np.zeros(0, np.int64)
