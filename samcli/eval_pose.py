@@ -31,6 +31,8 @@ def pose(
     ransac: str = typer.Option("ransac", "--ransac", help="ransac | magsac | lmeds (cv2.findEssentialMat)."),
     ransac_threshold: float = typer.Option(1.0, "--ransac-threshold", min=0.0, help="Pixels (divided by the mean focal)."),
     confidence: float = typer.Option(0.99999, "--confidence", min=0.0, max=1.0),
+    ransac_seeds: int = typer.Option(1, "--ransac-seeds", min=1, help="Estimate each pair once per RANSAC seed (0, 1, ...) and "
+                                     "report the mean AUC over seeds: differences between matchers without the luck of one sample draw."),
     ratio: float = typer.Option(0.8, "--ratio", help="Lowe ratio of nn-ratio."),
     match_threshold: Optional[float] = typer.Option(None, "--match-threshold", help="SAM's threshold on the assignment."),
     max_pairs: Optional[int] = typer.Option(None, "--max-pairs", min=1),
@@ -98,14 +100,15 @@ def pose(
         task = bar.add_task("pose", total=total, info="")
         per_pair, timings = evaluate_pose(samples, m, extractor, ransac_threshold, confidence, ransac,
                                           progress=lambda n0, n1: bar.update(task, advance=1, info=n1),
-                                          predictions=predictions, attrs=attrs)
+                                          predictions=predictions, attrs=attrs, seeds=ransac_seeds)
         if reuse:
             bar.update(task, completed=total)
         if not per_pair:  # inside the bar, so that it disappears and the error is the only line
             raise ValueError(f"no pair could be evaluated ({len(skipped)} skipped: {skipped[0][2] if skipped else 'none'})")
     settings = {"matcher": matcher, "matcher_info": m.info, "features": feats, "max_keypoints": max_keypoints,
                 "image_long_side": long_side, "extraction": extraction, "pair_order": pair_order, "ransac": {"method": ransac, "threshold_px": ransac_threshold,
-                                                         "confidence": confidence, "normalised_by": "mean focal"},
+                                                         "confidence": confidence, "normalised_by": "mean focal",
+                                                         "seeds": ransac_seeds},
                 "epipolar_threshold": 5e-4, "predictions": str(predictions) if predictions else None,
                 "predictions_reused": reuse, **source}
     report = pose_report(per_pair, skipped, timings, settings)
@@ -115,5 +118,6 @@ def pose(
     s = report["summary"]
     auc = " / ".join(f"{v:.1f}" for v in s["auc"].values())
     approx = " / ".join(f"{v:.1f}" for v in s["approx_auc"].values())
-    console.print(f"{matcher}: {s['pairs']} pairs · AUC@5/10/20 {auc} · approx. {approx} · precision {s['precision']:.1f} "
+    seeds = f" (mean of {ransac_seeds} RANSAC seeds)" if ransac_seeds > 1 else ""
+    console.print(f"{matcher}: {s['pairs']} pairs · AUC@5/10/20 {auc}{seeds} · approx. {approx} · precision {s['precision']:.1f} "
                   f"· matching score {s['matching_score']:.1f} -> {out}")

@@ -160,3 +160,29 @@ def test_compare_pose_reports_gives_the_eval_auc_and_intervals(tmp_path):
     assert both["base"]["pairs"] == 60 and both["base"]["rows"] == 120 and both["others"][0]["high"] == [0.0] * 3
     homography = _report(tmp_path / "h.json", _pairs(rng))
     _one_line_error(_run(base, homography), "is not an eval pose report")
+
+
+def test_compare_pose_reports_over_ransac_seeds(tmp_path):
+    """A report scored over several RANSAC seeds: BASE's AUC is its summary's (the mean of the seeds' AUCs), each
+    pair is drawn with all its seeds, it compares with a one-seed report of the same pairs, and pooling it with a
+    report of another seed count is refused in one line."""
+    from sam.eval.bootstrap import paired_pose_bootstrap
+    from sam.eval.pose import summarize_pose
+    from sam.eval.report import save_report
+
+    rng = np.random.default_rng(5)
+    seeded = rng.exponential(8.0, (50, 4))
+    seeded[::7, 1] = np.inf
+    rows = [{"name0": f"v{i}.png", "name1": f"w{i}.png", "error": float(e[0]), "seed_errors": [float(x) for x in e],
+             "precision": 1.0, "matching_score": 1.0, "matches": 10} for i, e in enumerate(seeded)]
+    multi = save_report({"task": "pose", "megadepth_index": "data/parallax_val_m/index.npz", "per_pair": rows,
+                         "summary": summarize_pose(rows)}, tmp_path / "m.json")
+    one = _pose_report(tmp_path / "o.json", seeded[:, 0])
+    lib = paired_pose_bootstrap(str(multi), [str(one), str(multi)])
+    want = json.loads(multi.read_text())["summary"]["auc"]
+    assert lib["base"]["auc"] == pytest.approx([want[k] for k in ("5", "10", "20")])
+    assert lib["others"][1]["diff"] == [0.0] * 3 and lib["others"][1]["high"] == [0.0] * 3
+    seed0 = json.loads(one.read_text())["summary"]["auc"]
+    assert lib["others"][0]["auc"] == pytest.approx([seed0[k] for k in ("5", "10", "20")])
+    assert all(s > 0 for s in lib["base"]["sd"])
+    _one_line_error(_run(f"{multi},{one}", f"{multi},{one}"), "different numbers of RANSAC seeds")

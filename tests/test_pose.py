@@ -110,6 +110,34 @@ def test_exif_rotation_keeps_projections_consistent():
         np.testing.assert_allclose(pr[:2] / pr[2], [xr, yr], atol=1e-9)
 
 
+def test_ransac_seeds_vary_the_draw_and_seed_zero_is_the_one_seed_score():
+    """One seed is the score as it always was (no "seed_errors"); with several, seed 0 keeps that pose and the
+    others draw other samples, which on noisy matches with outliers moves the error; the summary's AUC is the
+    mean of the per-seed AUCs, and a seed count below one is refused."""
+    rng = np.random.default_rng(1)
+    k0, k1, K, T = _two_views(rng)
+    k1 = k1 + rng.normal(0, 1.0, k1.shape)  # pixel noise: every minimal sample gives a slightly different model
+    m = np.arange(len(k0))
+    m[:80] = np.roll(m[:80], 11)
+    one = evaluate_pose_pair(k0, k1, m, K, K, T, threshold_px=2.0)
+    many = evaluate_pose_pair(k0, k1, m, K, K, T, threshold_px=2.0, seeds=6)
+    assert "seed_errors" not in one and len(many["seed_errors"]) == 6
+    assert {k: v for k, v in many.items() if k != "seed_errors"} == one and many["seed_errors"][0] == one["error"]
+    assert len(set(many["seed_errors"])) > 1 and np.isfinite(many["seed_errors"]).all()
+    rows = [evaluate_pose_pair(k0 + d, k1, m, K, K, T, threshold_px=2.0, seeds=4)
+            for d in (0.0, 0.5, 1.0, 2.0, 4.0)]
+    by_seed = np.array([r["seed_errors"] for r in rows])
+    s = summarize_pose(rows)
+    assert s["ransac_seeds"] == 4 and summarize_pose([one])["ransac_seeds"] == 1
+    want = np.mean([pose_auc(by_seed[:, j], (5, 10, 20)) for j in range(4)], axis=0)
+    assert [s["auc"][k] for k in ("5", "10", "20")] == pytest.approx(100 * want)
+    seed0 = summarize_pose([{k: v for k, v in r.items() if k != "seed_errors"} for r in rows])
+    assert seed0["ransac_seeds"] == 1 and seed0["auc"]["20"] == pytest.approx(100 * pose_auc(by_seed[:, 0], (20,))[0])
+    assert seed0["auc"] != s["auc"]
+    with pytest.raises(ValueError, match="seeds must be at least 1"):
+        evaluate_pose_pair(k0, k1, m, K, K, T, seeds=0)
+
+
 def test_parse_pose_pairs():
     K = " ".join(map(str, np.eye(3).ravel()))
     T = " ".join(map(str, np.eye(4).ravel()))
@@ -158,7 +186,8 @@ def test_eval_pose_cli_pairs_file_and_index_agree(scene, tmp_path):
                       "--out", str(tmp_path / "a.json"), "--matcher", "nn-mutual", "--max-keypoints", "128"])
     assert code == 0, out
     a = json.loads((tmp_path / "a.json").read_text())
-    assert a["ransac"] == {"method": "ransac", "threshold_px": 1.0, "confidence": 0.99999, "normalised_by": "mean focal"}
+    assert a["ransac"] == {"method": "ransac", "threshold_px": 1.0, "confidence": 0.99999, "normalised_by": "mean focal",
+                          "seeds": 1}
     assert a["image_long_side"] == 960 and a["per_pair"][0]["image_size0"] == list(SIZE)
     assert set(a["summary"]["auc"]) == {"5", "10", "20"} and 0 <= a["summary"]["auc"]["20"] <= 100
     assert a["summary"]["pairs"] == len((scene / "synthetic" / "pairs_gt.txt").read_text().splitlines())
@@ -209,6 +238,18 @@ def test_stored_pose_predictions_score_as_the_in_loop_evaluation(scene, tmp_path
     assert b["predictions_reused"] and b["per_pair"] == a["per_pair"] and b["timings_s"]["matching"] == 0.0
     code, out = _run(args[:7] + ["nn", *args[8:], "--out", str(tmp_path / "c.json")])
     assert code == 1 and "predictions of another run" in out
+    # scored again over three RANSAC seeds: seed 0 is the stored score, the AUC the mean of the seeds' AUCs
+    code, out = _run(args + ["--out", str(tmp_path / "s.json"), "--ransac-seeds", "3"])
+    assert code == 0 and "mean of 3 RANSAC seeds" in out, out
+    s3 = json.loads((tmp_path / "s.json").read_text())
+    assert s3["predictions_reused"] and s3["ransac"]["seeds"] == 3 and s3["summary"]["ransac_seeds"] == 3
+    assert [r["seed_errors"][0] for r in s3["per_pair"]] == [r["error"] for r in a["per_pair"]]
+    inf = lambda e: np.inf if e is None else e  # noqa: E731
+    by_seed = np.array([[inf(e) for e in r["seed_errors"]] for r in s3["per_pair"]])
+    want = np.mean([pose_auc(by_seed[:, j], (5, 10, 20)) for j in range(3)], axis=0)
+    assert [s3["summary"]["auc"][k] for k in ("5", "10", "20")] == pytest.approx(100 * want)
+    code, out = _run(args + ["--out", str(tmp_path / "z.json"), "--ransac-seeds", "0"])
+    assert code == 2 and not (tmp_path / "z.json").exists()
 
 
 def test_eval_pose_reversed_exchanges_the_images_and_inverts_the_pose(scene, tmp_path):

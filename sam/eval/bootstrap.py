@@ -4,7 +4,8 @@ The pairs are resampled with replacement, the same draw for every report, and th
 evaluation computes it, so a difference's interval holds what the choice of pairs does to it:
 - homography reports (`eval homography`, `eval image-pairs`): F1 of the mean precision and mean recall over pairs
   (sam.eval.metrics.summarize);
-- pose reports (`eval pose`): the exact AUC at 5 / 10 / 20° of the pose error (sam.eval.metrics.pose_auc).
+- pose reports (`eval pose`): the exact AUC at 5 / 10 / 20° of the pose error (sam.eval.metrics.pose_auc), the mean
+  over RANSAC seeds for a report scored with several (`--ransac-seeds`): a pair's seeds are drawn with it.
 Reports joined by commas are pooled: their pairs count as one set, as if one pair file held them all. A pair that
 the pool holds in both image orders (a report and its `--reversed` twin) is one sample: both its rows are drawn
 together, so that seeing a pair twice does not narrow the interval.
@@ -15,6 +16,7 @@ import numpy as np
 
 from .metrics import f1_score, pair_precision_recall, pose_auc
 from .pose import THRESHOLDS as POSE_THRESHOLDS
+from .pose import seed_errors, seed_mean_auc
 from .report import load_report
 
 
@@ -37,11 +39,12 @@ def _pose_rows(path: str, doc: dict) -> tuple[list, list, list]:
         raise ValueError(f"{path} is not an eval pose report")
     source = str(doc.get("megadepth_index") or doc.get("pairs"))
     try:
-        # a failed estimate's error is infinite, which reports store as null (JSON has no inf)
-        errors = [np.inf if p["error"] is None else float(p["error"]) for p in rows]
+        errors = list(seed_errors(rows))  # each [seeds]
         return errors, [source] * len(rows), [(p["name0"], p["name1"]) for p in rows]
-    except (KeyError, TypeError, ValueError) as e:
+    except (KeyError, TypeError) as e:
         raise ValueError(f"{path} is not an eval pose report: a pair without {e}") from None
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
 
 
 def report_kind(path: str) -> str:
@@ -52,8 +55,9 @@ def report_kind(path: str) -> str:
 
 def report_rows(reports: str, kind: str) -> tuple[np.ndarray, list]:
     """(values, ids) of one report or several joined by commas (their pairs pooled): per pair precision and recall
-    [n, 2] (homography) or the pose error [n] (pose), and (source, image 0, image 1) of each. ValueError, in one line,
-    for a file that is not a report of `kind`."""
+    [n, 2] (homography) or the pose error of each RANSAC seed [n, seeds] (pose), and (source, image 0, image 1) of
+    each. ValueError, in one line, for a file that is not a report of `kind`, or pooled pose reports of different
+    numbers of seeds."""
     read = _pose_rows if kind == "pose" else _homography_rows
     values, ids = [], []
     for path in reports.split(","):
@@ -63,6 +67,8 @@ def report_rows(reports: str, kind: str) -> tuple[np.ndarray, list]:
         ids += [(s, *n) for s, n in zip(sources, names)]
     if not values:
         raise ValueError(f"{reports} holds no pairs")
+    if len({np.shape(v) for v in values}) > 1:
+        raise ValueError(f"{reports}: the pooled reports were scored with different numbers of RANSAC seeds")
     return np.asarray(values, dtype=float), ids
 
 
@@ -73,8 +79,8 @@ def f1_of_means(pr: np.ndarray) -> np.ndarray:
 
 
 def pose_aucs(errors: np.ndarray) -> np.ndarray:
-    """Exact pose AUC (percent) at 5 / 10 / 20°: [n] -> [3]."""
-    return 100 * np.asarray(pose_auc(errors, POSE_THRESHOLDS))
+    """Exact pose AUC (percent) at 5 / 10 / 20°, the mean over RANSAC seeds: [n, seeds] or [n] -> [3]."""
+    return 100 * np.asarray(seed_mean_auc(errors, POSE_THRESHOLDS, pose_auc))
 
 
 def _pair_key(row_id: tuple) -> tuple:

@@ -6,6 +6,10 @@ AUC (`pose_auc`) and approximate AUC (`approximate_auc`) at 5/10/20 degrees, pre
 squared symmetric epipolar distance < 5e-4 in normalised coordinates) and matching score (correct matches /
 keypoints of image 0).
 
+RANSAC draws the same samples for a pair whatever ran before (OpenCV seeds its generator on each call). With several seeds
+(`seeds`), each pair is estimated once per seed and every AUC is the mean of the per-seed AUCs: the spread that the
+sample draw alone puts into a difference between matchers shrinks, which one fixed draw per pair cannot show.
+
 Pairs come from a SuperGlue pairs file (`name0 name1 rot0 rot1 K0(9) K1(9) T_0to1(16)`, as YFCC / ScanNet)
 or from a MegaDepth index (`sam.data.megadepth`).
 """
@@ -123,17 +127,20 @@ def normalise(kpts: np.ndarray, K: np.ndarray) -> np.ndarray:
 
 
 def estimate_relative_pose(kpts0, kpts1, K0, K1, threshold_px: float = 1.0, confidence: float = 0.99999,
-                           method: str = "ransac"):
+                           method: str = "ransac", seed: int = 0):
     """(R [3, 3], t [3], inliers [n] bool) from matched pixels, or None with fewer than 5 matches / no model.
-    The threshold in pixels becomes threshold / mean(fx0, fy0, fx1, fy1) on normalised points."""
+    The threshold in pixels becomes threshold / mean(fx0, fy0, fx1, fy1) on normalised points. OpenCV's RANSAC
+    seeds its own generator on every call (cv2.setRNGSeed does not reach it), so a pair always gets the same draw;
+    `seed` > 0 gives it another one by handing OpenCV the matches in a seeded order (seed 0: the order given)."""
     if method not in RANSAC_METHODS:
         raise ValueError(f"unknown RANSAC method '{method}': {', '.join(RANSAC_METHODS)}")
     if len(kpts0) < 5:
         return None
     f_mean = np.mean([K0[0, 0], K0[1, 1], K1[0, 0], K1[1, 1]])
     p0, p1 = normalise(kpts0, K0), normalise(kpts1, K1)
+    order = np.random.default_rng(seed).permutation(len(p0)) if seed else np.arange(len(p0))
+    p0, p1 = p0[order], p1[order]
     try:
-        cv2.setRNGSeed(0)  # each pair's RANSAC draws the same samples whatever ran before: scores are reproducible
         E, mask = cv2.findEssentialMat(p0, p1, np.eye(3), method=RANSAC_METHODS[method], prob=confidence,
                                        threshold=threshold_px / f_mean)
     except cv2.error:  # OpenCV asserts on some degenerate samples (solvePoly): no model, like E is None
@@ -144,7 +151,9 @@ def estimate_relative_pose(kpts0, kpts1, K0, K1, threshold_px: float = 1.0, conf
     for E_k in np.split(E, len(E) // 3):  # findEssentialMat may return several solutions stacked
         n, R, t, _ = cv2.recoverPose(E_k, p0, p1, np.eye(3), 1e9, mask=mask.copy())
         if n > best:
-            best, ret = n, (R, t[:, 0], mask.ravel() > 0)
+            inliers = np.zeros(len(order), bool)
+            inliers[order] = mask.ravel() > 0  # back in the order given
+            best, ret = n, (R, t[:, 0], inliers)
     return ret
 
 
@@ -188,40 +197,67 @@ def epipolar_errors(kpts0, kpts1, T_0to1, K0, K1) -> np.ndarray:
 
 # ---------------------------------------------------------------- one pair, many pairs
 def evaluate_pose_pair(kpts0, kpts1, matches0, K0, K1, T_0to1, threshold_px: float = 1.0,
-                       confidence: float = 0.99999, method: str = "ransac") -> dict:
-    """Metrics of one pair from its keypoints [M, 2], [N, 2] and matches0 [M] (-1 unmatched)."""
+                       confidence: float = 0.99999, method: str = "ransac", seeds: int = 1) -> dict:
+    """Metrics of one pair from its keypoints [M, 2], [N, 2] and matches0 [M] (-1 unmatched). The pose, its
+    error and inliers are those of RANSAC seed 0; with `seeds` > 1, "seed_errors" holds the error of seeds 0 .. seeds-1."""
+    if seeds < 1:
+        raise ValueError(f"seeds must be at least 1, not {seeds}")
     matches0 = np.asarray(matches0)
     idx0 = np.nonzero(matches0 >= 0)[0]
     m0 = np.asarray(kpts0, np.float64)[idx0]
     m1 = np.asarray(kpts1, np.float64)[matches0[idx0]]
     correct = epipolar_errors(m0, m1, np.asarray(T_0to1, np.float64), K0, K1) < EPIPOLAR_THRESHOLD
-    ret = estimate_relative_pose(m0, m1, K0, K1, threshold_px, confidence, method)
-    if ret is None:
-        err_R = err_t = float("inf")
-        n_inliers = 0
-    else:
-        R, t, inliers = ret
-        err_R, err_t = pose_error(T_0to1, R, t)
-        n_inliers = int(inliers.sum())
+    estimates = []  # (err_R, err_t, inliers) of each seed
+    for seed in range(seeds):
+        ret = estimate_relative_pose(m0, m1, K0, K1, threshold_px, confidence, method, seed)
+        if ret is None:
+            estimates.append((float("inf"), float("inf"), 0))
+        else:
+            R, t, inliers = ret
+            estimates.append((*pose_error(T_0to1, R, t), int(inliers.sum())))
+    err_R, err_t, n_inliers = estimates[0]
     n_kpts0 = len(kpts0)
-    return {"keypoints0": int(n_kpts0), "keypoints1": int(len(kpts1)), "matches": int(len(idx0)),
-            "correct": int(correct.sum()), "precision": float(correct.mean()) if len(correct) else 0.0,
-            "matching_score": float(correct.sum() / n_kpts0) if n_kpts0 else 0.0,
-            "inliers": n_inliers, "err_R": err_R, "err_t": err_t, "error": max(err_R, err_t)}
+    rec = {"keypoints0": int(n_kpts0), "keypoints1": int(len(kpts1)), "matches": int(len(idx0)),
+           "correct": int(correct.sum()), "precision": float(correct.mean()) if len(correct) else 0.0,
+           "matching_score": float(correct.sum() / n_kpts0) if n_kpts0 else 0.0,
+           "inliers": n_inliers, "err_R": err_R, "err_t": err_t, "error": max(err_R, err_t)}
+    if seeds > 1:
+        rec["seed_errors"] = [max(e_R, e_t) for e_R, e_t, _ in estimates]
+    return rec
+
+
+def seed_errors(per_pair: list[dict]) -> np.ndarray:
+    """The pose error of each pair under each RANSAC seed: [n, seeds] ("seed_errors", else the one "error"; a
+    failed estimate, stored as null in a JSON report, is infinite). ValueError when pairs hold different numbers of seeds."""
+    rows = [p["seed_errors"] if "seed_errors" in p else [p["error"]] for p in per_pair]
+    if not rows:
+        return np.zeros((0, 1))
+    if len({len(r) for r in rows}) > 1:
+        raise ValueError("the pairs were scored with different numbers of RANSAC seeds")
+    return np.array([[np.inf if e is None else float(e) for e in r] for r in rows], dtype=np.float64).reshape(len(rows), -1)
+
+
+def seed_mean_auc(errors: np.ndarray, thresholds=THRESHOLDS, auc=pose_auc) -> list[float]:
+    """`auc` (pose_auc or approximate_auc) of each seed's errors, averaged over the seeds: [n, seeds] or [n] -> [thresholds]."""
+    errors = np.asarray(errors, dtype=np.float64)
+    errors = errors[:, None] if errors.ndim == 1 else errors
+    return [float(a) for a in np.mean([auc(errors[:, s], thresholds) for s in range(errors.shape[1])], axis=0)]
 
 
 def summarize_pose(per_pair: list[dict], thresholds=THRESHOLDS) -> dict:
-    """Exact and approximate AUC (percent) at each threshold, mean precision and matching score (percent)."""
-    errors = [p["error"] for p in per_pair]
-    exact = pose_auc(errors, thresholds)
-    approx = approximate_auc(errors, thresholds)
+    """Exact and approximate AUC (percent) at each threshold (the mean over RANSAC seeds where pairs hold several),
+    mean precision and matching score (percent)."""
+    errors = seed_errors(per_pair)
+    exact = seed_mean_auc(errors, thresholds, pose_auc)
+    approx = seed_mean_auc(errors, thresholds, approximate_auc)
     mean = lambda k: float(100 * np.mean([p[k] for p in per_pair])) if per_pair else 0.0  # noqa: E731
     return {"pairs": len(per_pair),
             "auc": {f"{t}": 100 * a for t, a in zip(thresholds, exact)},
             "approx_auc": {f"{t}": 100 * a for t, a in zip(thresholds, approx)},
             "precision": mean("precision"), "matching_score": mean("matching_score"),
             "matches_per_pair": float(np.mean([p["matches"] for p in per_pair])) if per_pair else 0.0,
-            "failed_estimates": int(sum(not np.isfinite(p["error"]) for p in per_pair))}
+            "failed_estimates": int(sum(not np.isfinite(p["error"]) for p in per_pair)),
+            "ransac_seeds": int(errors.shape[1])}
 
 
 # ---------------------------------------------------------------- sources of pairs
@@ -347,9 +383,10 @@ def predict_pose(samples, matcher, extractor, predictions, attrs: dict | None = 
     return timings
 
 
-def score_pose(predictions, threshold_px: float = 1.0, confidence: float = 0.99999, method: str = "ransac") -> tuple[list[dict], float]:
+def score_pose(predictions, threshold_px: float = 1.0, confidence: float = 0.99999, method: str = "ransac",
+               seeds: int = 1) -> tuple[list[dict], float]:
     """(per-pair records, RANSAC seconds) of stored predictions: no extractor or matcher runs, so re-scoring with
-    another RANSAC setting is cheap."""
+    another RANSAC setting or more seeds is cheap."""
     per_pair, t_ransac = [], 0.0
     with hloc.open_h5(predictions) as f:
         for key in sorted(f):
@@ -360,7 +397,7 @@ def score_pose(predictions, threshold_px: float = 1.0, confidence: float = 0.999
             d = {k: np.asarray(g[k][()]) for k in PREDICTION_KEYS}
             t = time.perf_counter()
             rec = evaluate_pose_pair(d["keypoints0"], d["keypoints1"], d["matches0"], d["K0"], d["K1"], d["T_0to1"],
-                                     threshold_px, confidence, method)
+                                     threshold_px, confidence, method, seeds)
             t_ransac += time.perf_counter() - t
             rec.update(name0=g["name0"][()].decode(), name1=g["name1"][()].decode(),
                        image_size0=[int(v) for v in d["image_size0"]], image_size1=[int(v) for v in d["image_size1"]])
@@ -369,7 +406,8 @@ def score_pose(predictions, threshold_px: float = 1.0, confidence: float = 0.999
 
 
 def evaluate_pose(samples, matcher, extractor, threshold_px: float = 1.0, confidence: float = 0.99999,
-                  method: str = "ransac", progress=None, predictions=None, attrs: dict | None = None) -> tuple[list[dict], dict]:
+                  method: str = "ransac", progress=None, predictions=None, attrs: dict | None = None,
+                  seeds: int = 1) -> tuple[list[dict], dict]:
     """`predict_pose` into `predictions` (default: a temporary file, removed after), then `score_pose`. An existing
     `predictions` file of the same run (its root `attrs`) is scored again without reading a sample or running the
     matcher; one of another run is refused. -> (per-pair records, seconds per stage)."""
@@ -378,7 +416,7 @@ def evaluate_pose(samples, matcher, extractor, threshold_px: float = 1.0, confid
 
     if predictions is not None and Path(predictions).exists():
         hloc.check_predictions(predictions, attrs or {})
-        per_pair, t_ransac = score_pose(predictions, threshold_px, confidence, method)
+        per_pair, t_ransac = score_pose(predictions, threshold_px, confidence, method, seeds)
         return per_pair, {"features": 0.0, "matching": 0.0, "ransac": t_ransac}
     with contextlib.ExitStack() as stack:
         if predictions is None:
@@ -386,7 +424,7 @@ def evaluate_pose(samples, matcher, extractor, threshold_px: float = 1.0, confid
         timings = predict_pose(samples, matcher, extractor, predictions, attrs, progress)
         if not Path(predictions).exists():  # every sample was skipped: nothing was written
             return [], {**timings, "ransac": 0.0}
-        per_pair, timings["ransac"] = score_pose(predictions, threshold_px, confidence, method)
+        per_pair, timings["ransac"] = score_pose(predictions, threshold_px, confidence, method, seeds)
     return per_pair, timings
 
 
