@@ -79,7 +79,7 @@ def f1_of_means(pr: np.ndarray) -> np.ndarray:
 
 
 def pose_aucs(errors: np.ndarray) -> np.ndarray:
-    """Exact pose AUC (percent) at 5 / 10 / 20°, the mean over RANSAC seeds: [n, seeds] or [n] -> [3]."""
+    """Exact pose AUC (percent) at 5 / 10 / 20°, the mean over RANSAC seeds: [n, seeds] -> [3]."""
     return 100 * np.asarray(seed_mean_auc(errors, POSE_THRESHOLDS, pose_auc))
 
 

@@ -234,13 +234,11 @@ def seed_errors(per_pair: list[dict]) -> np.ndarray:
         return np.zeros((0, 1))
     if len({len(r) for r in rows}) > 1:
         raise ValueError("the pairs were scored with different numbers of RANSAC seeds")
-    return np.array([[np.inf if e is None else float(e) for e in r] for r in rows], dtype=np.float64).reshape(len(rows), -1)
+    return np.array([[np.inf if e is None else float(e) for e in r] for r in rows], dtype=np.float64)
 
 
 def seed_mean_auc(errors: np.ndarray, thresholds=THRESHOLDS, auc=pose_auc) -> list[float]:
-    """`auc` (pose_auc or approximate_auc) of each seed's errors, averaged over the seeds: [n, seeds] or [n] -> [thresholds]."""
-    errors = np.asarray(errors, dtype=np.float64)
-    errors = errors[:, None] if errors.ndim == 1 else errors
+    """`auc` (pose_auc or approximate_auc) of each seed's errors, averaged over the seeds: [n, seeds] -> [thresholds]."""
     return [float(a) for a in np.mean([auc(errors[:, s], thresholds) for s in range(errors.shape[1])], axis=0)]
 
 
