@@ -2,6 +2,7 @@
 float32 model it was made from, the packaged ALIKED-n16 network is the wheel's, and every shipped file has its card."""
 import importlib.util
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +28,15 @@ def test_shipped_files_live_inside_the_package_each_with_its_model_card():
         card = p.with_suffix(".md").read_text()
         assert "License" in card or "license" in card, p
     assert not (ROOT / "weights" / "sam_aliked.safetensors").exists()  # one copy, the package's
+
+
+def test_each_model_card_states_its_files_match_threshold():
+    """The card's "model" row says the θ the file carries: a release that changes only θ (r12) must change its card."""
+    for name in SHIPPED:
+        model, _ = load_sam(name)
+        row = next(line for line in (SHIPPED_DIR / f"{name}.md").read_text().splitlines() if line.startswith("| model |"))
+        stated = [float(x) for x in re.findall(r"θ ([0-9.]+)", row)]
+        assert stated == [model.conf["match_threshold"]], (name, row)
 
 
 def test_weights_path_takes_a_shipped_name_a_file_or_nothing(tmp_path, monkeypatch):
