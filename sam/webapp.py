@@ -26,7 +26,6 @@ from .defaults import DEFAULT_MAX_KEYPOINTS
 from .io.images import ImageError, decode_image
 from .io.weights import DEFAULT_WEIGHTS, weights_path
 from .matching import MAX_IMAGE_SIDE, Matcher
-from .model import default_conf
 from .viz import draw_groups, draw_matches
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets"
@@ -104,15 +103,21 @@ def notify(notices: list[str]) -> None:
             gr.Warning(notice)
 
 
+def weights_threshold(weights) -> float:
+    """θ the SAM weights were released with (their config): the page's default, as it is `samcli match`'s."""
+    return float(get_matcher(weights or DEFAULT_WEIGHTS, DEFAULT_MAX_KEYPOINTS).model.conf["match_threshold"])
+
+
 def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
-              match_threshold: float = default_conf["match_threshold"], ransac: str = "homography",
+              match_threshold: float | None = None, ransac: str = "homography",
               ransac_threshold: float = RANSAC_DEFAULT_THRESHOLD["homography"], resize: int = 0,
               save_format: str = "npz", weights=None, matcher: str = "SAM", features: str = "auto"):
     """Match two image files and draw them.
 
     image0, image1: paths of the uploads. resize: long side in px that larger images are downscaled to before
     extraction (0 = the features' matching size, sam.matching.Matcher.long_side: 1024 px for learned features).
-    matcher: a label of MATCHER_CHOICES (or its name); features: one of FEATURE_CHOICES. Returns (matches picture
+    matcher: a label of MATCHER_CHOICES (or its name); features: one of FEATURE_CHOICES. match_threshold: SAM's θ
+    (None: the weights' own, `weights_threshold`; the peers keep theirs). Returns (matches picture
     [H, W, 3] RGB, group picture [H, W', 3] RGB (None for matchers without groups), statistics dict, path of the
     saved matches).
     Bad input raises gr.Error (shown in the page); notices become gr.Info / gr.Warning.
@@ -123,7 +128,7 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     if save_format not in SAVE_FORMATS:
         raise gr.Error(f"download format must be one of {', '.join(SAVE_FORMATS)}, not '{save_format}'")
     # API callers may send None for a parameter: it means the default
-    match_threshold = default_conf["match_threshold"] if match_threshold is None else float(match_threshold)
+    match_threshold = None if match_threshold is None else float(match_threshold)
     ransac_threshold = RANSAC_DEFAULT_THRESHOLD[ransac] if ransac_threshold is None else float(ransac_threshold)
     max_keypoints = DEFAULT_MAX_KEYPOINTS if max_keypoints is None else int(max_keypoints)
     resize = int(resize or 0)
@@ -134,7 +139,7 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     features = features or "auto"
     if features not in FEATURE_CHOICES:
         raise gr.Error(f"features must be one of {', '.join(FEATURE_CHOICES)}, not '{features}'")
-    if not 0.0 <= match_threshold <= 1.0:
+    if match_threshold is not None and not 0.0 <= match_threshold <= 1.0:
         raise gr.Error(f"match threshold θ must be in [0, 1], not {match_threshold}")
     if ransac_threshold <= 0:
         raise gr.Error(f"RANSAC threshold must be positive, not {ransac_threshold}")
@@ -143,6 +148,8 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     try:
         matcher = get_matcher(weights or DEFAULT_WEIGHTS, max_keypoints, matcher_name,
                               None if features == "auto" else features)
+        if match_threshold is None and matcher.model is not None:
+            match_threshold = float(matcher.model.conf["match_threshold"])
         # matched from the files, decoded as samcli match / match-pairs decode them (the same matches everywhere);
         # the colour decodes above are for the pictures
         result = matcher.match(Path(image0), Path(image1), resize, ransac,
@@ -152,7 +159,8 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
         raise gr.Error(str(e).splitlines()[0]) from e
     notices = list(result.notices)
     if len(result.keypoints0) and len(result.keypoints1) and not len(result.pairs):
-        notices.append(f"no matches above θ = {match_threshold:.2f}: try a lower match threshold")
+        notices.append(f"no matches above θ = {match_threshold:.2f}: try a lower match threshold"
+                       if matcher.model is not None else "no matches found")
     notify(notices)
 
     matches_pic = _rgb(draw_matches(img0, img1, result, height=PICTURE_HEIGHT))
@@ -165,7 +173,8 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     stats = result.summary()
     stats["notices"] = notices
     stats["inlier_ratio"] = round(stats["inliers"] / stats["matches"], 3) if stats["inliers"] is not None and stats["matches"] else None
-    stats["parameters"] = {"max_keypoints": max_keypoints, "match_threshold": match_threshold, "ransac": ransac,
+    stats["parameters"] = {"max_keypoints": max_keypoints, "ransac": ransac,
+                           "match_threshold": match_threshold if matcher.model is not None else None,  # SAM's θ only
                            "ransac_threshold": ransac_threshold if ransac != "none" else None,
                            "resize": matcher.long_side(resize),
                            "weights": Path(matcher.weights).name if matcher.weights else "pretrained",
@@ -217,7 +226,9 @@ def build_demo(weights=None) -> gr.Blocks:
     def on_ransac(method):
         return gr.update(value=RANSAC_DEFAULT_THRESHOLD[method], interactive=method != "none")
 
-    def handler(image0, image1, max_keypoints=DEFAULT_MAX_KEYPOINTS, match_threshold=default_conf["match_threshold"],
+    theta = weights_threshold(weights)
+
+    def handler(image0, image1, max_keypoints=DEFAULT_MAX_KEYPOINTS, match_threshold=theta,
                 ransac="homography", ransac_threshold=RANSAC_DEFAULT_THRESHOLD["homography"], resize=0, save_format="npz",
                 matcher="SAM", features="auto"):
         out = run_match(image0, image1, max_keypoints, match_threshold, ransac, ransac_threshold, resize, save_format,
@@ -240,7 +251,7 @@ def build_demo(weights=None) -> gr.Blocks:
                                            info="auto: the matcher's own", elem_id="features")
                 max_keypoints = gr.Slider(64, 4096, value=DEFAULT_MAX_KEYPOINTS, step=64, label="Max keypoints",
                                           info="per image, strongest first")
-                match_threshold = gr.Slider(0.0, 1.0, value=default_conf["match_threshold"], step=0.01,
+                match_threshold = gr.Slider(0.0, 1.0, value=theta, step=0.01,
                                             label="Match threshold θ", info="SAM: keep matches whose confidence exceeds θ")
                 with gr.Row(equal_height=True):
                     ransac = gr.Dropdown(list(RANSAC_METHODS), value="homography", label="RANSAC model", min_width=120)

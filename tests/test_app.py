@@ -141,6 +141,26 @@ def test_threshold_is_a_per_call_argument_not_a_model_change(weights):
     assert matcher.model.conf == before
 
 
+def test_default_threshold_is_the_weights_own_as_in_samcli(tmp_path):
+    """Weights released at a θ other than the paper's 0.2 (the shipped sam_aliked: 0.15): the page's slider, the
+    handler's default and an API call that sends no θ all use the weights' θ, and match as `Matcher` does."""
+    from eval_fixtures import tiny_weights
+
+    from sam.matching import Matcher
+    from sam.webapp import build_demo, weights_threshold
+
+    w = tiny_weights(tmp_path / "theta.safetensors", descriptor_dim=64, nn_init=True, alpha_init=300.0,
+                     sinkhorn_iterations=20, match_threshold=0.55)
+    assert weights_threshold(w) == 0.55
+    sliders = [b for b in build_demo(w).blocks.values() if isinstance(b, gr.Slider) and b.label == "Match threshold θ"]
+    assert [s.value for s in sliders] == [0.55]
+    _, _, default, _ = run_match(str(IMG0), str(IMG1), 256, None, "none", 3.0, 0, "npz", w)
+    _, _, paper, _ = run_match(str(IMG0), str(IMG1), 256, 0.2, "none", 3.0, 0, "npz", w)
+    reference = Matcher(w, 256).match(IMG0, IMG1, ransac="none")
+    assert default["parameters"]["match_threshold"] == 0.55 and default["matches"] == len(reference.pairs)
+    assert paper["matches"] > default["matches"]  # 0.2 would keep more: the default is not the paper's θ
+
+
 def test_matchers_are_cached_by_weights_and_keypoints(weights):
     assert get_matcher(weights, 256) is get_matcher(str(weights), 256)
     assert get_matcher(weights, 128) is not get_matcher(weights, 256)
