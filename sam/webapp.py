@@ -103,9 +103,10 @@ def notify(notices: list[str]) -> None:
             gr.Warning(notice)
 
 
-def weights_threshold(weights) -> float:
-    """θ the SAM weights were released with (their config): the page's default, as it is `samcli match`'s."""
-    return float(get_matcher(weights or DEFAULT_WEIGHTS, DEFAULT_MAX_KEYPOINTS).model.conf["match_threshold"])
+def released_threshold(matcher: Matcher) -> float | None:
+    """θ the matcher's SAM weights were released with (their config): the page's default, as it is `samcli match`'s;
+    None for a peer, which keeps its own threshold."""
+    return float(matcher.model.conf["match_threshold"]) if matcher.model is not None else None
 
 
 def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
@@ -117,7 +118,7 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     image0, image1: paths of the uploads. resize: long side in px that larger images are downscaled to before
     extraction (0 = the features' matching size, sam.matching.Matcher.long_side: 1024 px for learned features).
     matcher: a label of MATCHER_CHOICES (or its name); features: one of FEATURE_CHOICES. match_threshold: SAM's θ
-    (None: the weights' own, `weights_threshold`; the peers keep theirs). Returns (matches picture
+    (None: the weights' own, `released_threshold`; the peers keep theirs). Returns (matches picture
     [H, W, 3] RGB, group picture [H, W', 3] RGB (None for matchers without groups), statistics dict, path of the
     saved matches).
     Bad input raises gr.Error (shown in the page); notices become gr.Info / gr.Warning.
@@ -148,8 +149,8 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     try:
         matcher = get_matcher(weights or DEFAULT_WEIGHTS, max_keypoints, matcher_name,
                               None if features == "auto" else features)
-        if match_threshold is None and matcher.model is not None:
-            match_threshold = float(matcher.model.conf["match_threshold"])
+        if match_threshold is None:
+            match_threshold = released_threshold(matcher)
         # matched from the files, decoded as samcli match / match-pairs decode them (the same matches everywhere);
         # the colour decodes above are for the pictures
         result = matcher.match(Path(image0), Path(image1), resize, ransac,
@@ -226,7 +227,7 @@ def build_demo(weights=None) -> gr.Blocks:
     def on_ransac(method):
         return gr.update(value=RANSAC_DEFAULT_THRESHOLD[method], interactive=method != "none")
 
-    theta = weights_threshold(weights)
+    theta = released_threshold(get_matcher(weights, DEFAULT_MAX_KEYPOINTS))
 
     def handler(image0, image1, max_keypoints=DEFAULT_MAX_KEYPOINTS, match_threshold=theta,
                 ransac="homography", ransac_threshold=RANSAC_DEFAULT_THRESHOLD["homography"], resize=0, save_format="npz",

@@ -147,11 +147,11 @@ def test_default_threshold_is_the_weights_own_as_in_samcli(tmp_path):
     from eval_fixtures import tiny_weights
 
     from sam.matching import Matcher
-    from sam.webapp import build_demo, weights_threshold
+    from sam.webapp import build_demo, released_threshold
 
     w = tiny_weights(tmp_path / "theta.safetensors", descriptor_dim=64, nn_init=True, alpha_init=300.0,
                      sinkhorn_iterations=20, match_threshold=0.55)
-    assert weights_threshold(w) == 0.55
+    assert released_threshold(get_matcher(w, 256)) == 0.55
     sliders = [b for b in build_demo(w).blocks.values() if isinstance(b, gr.Slider) and b.label == "Match threshold θ"]
     assert [s.value for s in sliders] == [0.55]
     _, _, default, _ = run_match(str(IMG0), str(IMG1), 256, None, "none", 3.0, 0, "npz", w)
