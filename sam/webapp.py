@@ -149,19 +149,19 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     try:
         matcher = get_matcher(weights or DEFAULT_WEIGHTS, max_keypoints, matcher_name,
                               None if features == "auto" else features)
-        if match_threshold is None:
+        if matcher.model is None or match_threshold is None:  # a peer keeps its own threshold: None
             match_threshold = released_threshold(matcher)
         # matched from the files, decoded as samcli match / match-pairs decode them (the same matches everywhere);
         # the colour decodes above are for the pictures
         result = matcher.match(Path(image0), Path(image1), resize, ransac,
                                ransac_threshold if ransac != "none" else None,
-                               match_threshold=match_threshold if matcher.model is not None else None)
+                               match_threshold=match_threshold)
     except (ValueError, FileNotFoundError) as e:
         raise gr.Error(str(e).splitlines()[0]) from e
     notices = list(result.notices)
     if len(result.keypoints0) and len(result.keypoints1) and not len(result.pairs):
         notices.append(f"no matches above θ = {match_threshold:.2f}: try a lower match threshold"
-                       if matcher.model is not None else "no matches found")
+                       if match_threshold is not None else "no matches found")
     notify(notices)
 
     matches_pic = _rgb(draw_matches(img0, img1, result, height=PICTURE_HEIGHT))
@@ -175,7 +175,7 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     stats["notices"] = notices
     stats["inlier_ratio"] = round(stats["inliers"] / stats["matches"], 3) if stats["inliers"] is not None and stats["matches"] else None
     stats["parameters"] = {"max_keypoints": max_keypoints, "ransac": ransac,
-                           "match_threshold": match_threshold if matcher.model is not None else None,  # SAM's θ only
+                           "match_threshold": match_threshold,  # SAM's θ; None for a peer
                            "ransac_threshold": ransac_threshold if ransac != "none" else None,
                            "resize": matcher.long_side(resize),
                            "weights": Path(matcher.weights).name if matcher.weights else "pretrained",
