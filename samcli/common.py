@@ -106,3 +106,10 @@ def progress_bar(**kwargs):
 
     return _Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                      TimeElapsedColumn(), TimeRemainingColumn(), console=err_console, **kwargs)
+
+
+def parse_thetas(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(t) for t in text.split(",") if t.strip())
+    except ValueError:
+        raise ValueError(f"--thetas takes numbers joined by commas (e.g. 0.25,0.3,0.4), not '{text}'") from None

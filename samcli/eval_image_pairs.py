@@ -9,7 +9,7 @@ import typer
 
 from sam.defaults import DEFAULT_MAX_KEYPOINTS
 
-from .common import RESIZE_HELP, console, progress_bar, user_errors
+from .common import RESIZE_HELP, console, parse_thetas, progress_bar, user_errors
 
 MATCHER_HELP = "sam | lightglue | lightglue-full | nn | nn-mutual | nn-ratio | xfeat-lighterglue"
 
@@ -88,10 +88,3 @@ def image_pairs(
         console.print(f"θ {row['theta']:g}: P {row['precision']:.1f} · R {row['recall']:.1f} · F1 {row['f1']:.1f} · "
                       f"AUC@10 {row['auc@10px']:.1f} · {row['matches_per_pair']:.1f} matches per pair")
     console.print(f"report -> {out} ({report['time_s']:.0f} s)")
-
-
-def parse_thetas(text: str) -> tuple[float, ...]:
-    try:
-        return tuple(float(t) for t in text.split(",") if t.strip())
-    except ValueError:
-        raise ValueError(f"--thetas takes numbers joined by commas (e.g. 0.25,0.3,0.4), not '{text}'") from None

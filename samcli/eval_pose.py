@@ -6,7 +6,7 @@ from typing import Optional
 
 import typer
 
-from .common import console, err_console, progress_bar, user_errors
+from .common import console, err_console, parse_thetas, progress_bar, user_errors
 
 
 @user_errors
@@ -34,7 +34,11 @@ def pose(
     ransac_seeds: int = typer.Option(1, "--ransac-seeds", min=1, help="Estimate each pair once per RANSAC seed (0, 1, ...) and "
                                      "report the mean AUC over seeds: differences between matchers without the luck of one sample draw."),
     ratio: float = typer.Option(0.8, "--ratio", help="Lowe ratio of nn-ratio."),
-    match_threshold: Optional[float] = typer.Option(None, "--match-threshold", help="SAM's threshold on the assignment."),
+    match_threshold: Optional[float] = typer.Option(None, "--match-threshold", help="SAM's threshold on the assignment "
+                                                    "(LightGlue's filter threshold; default: the weights' own)."),
+    thetas: Optional[str] = typer.Option(None, "--thetas", help="Also score the stored matches at these higher match "
+                                         "thresholds, comma-separated (SAM, LightGlue; each ≥ the run's): what a run at "
+                                         "each would give, for choosing θ on validation pairs."),
     max_pairs: Optional[int] = typer.Option(None, "--max-pairs", min=1),
     device: str = typer.Option("cpu", "--device"),
     overwrite: bool = typer.Option(False, "--overwrite"),
@@ -66,6 +70,7 @@ def pose(
         raise FileExistsError(f"{out} exists (use --overwrite to replace it)")
     if as_matched and resize is not None:
         raise ValueError("--as-matched reads every image at its own size and resizes it as the matcher is used: drop --resize")
+    sweep = parse_thetas(thetas) if thetas else ()
     if max_keypoints is None:
         max_keypoints = DEFAULT_MAX_KEYPOINTS if as_matched else 1024
     m = build_matcher(matcher, weights, device, match_threshold=match_threshold, ratio=ratio)
@@ -98,9 +103,10 @@ def pose(
     reuse = predictions is not None and predictions.exists()  # scored again: no image is read, no matcher runs
     with progress_bar() as bar:
         task = bar.add_task("pose", total=total, info="")
-        per_pair, timings = evaluate_pose(samples, m, extractor, ransac_threshold, confidence, ransac,
-                                          progress=lambda n0, n1: bar.update(task, advance=1, info=n1),
-                                          predictions=predictions, attrs=attrs, seeds=ransac_seeds)
+        per_pair, timings, sweep_rows = evaluate_pose(samples, m, extractor, ransac_threshold, confidence, ransac,
+                                                      progress=lambda n0, n1: bar.update(task, advance=1, info=n1),
+                                                      predictions=predictions, attrs=attrs, seeds=ransac_seeds,
+                                                      thetas=sweep)
         if reuse:
             bar.update(task, completed=total)
         if not per_pair:  # inside the bar, so that it disappears and the error is the only line
@@ -111,7 +117,7 @@ def pose(
                                                          "seeds": ransac_seeds},
                 "epipolar_threshold": 5e-4, "predictions": str(predictions) if predictions else None,
                 "predictions_reused": reuse, **source}
-    report = pose_report(per_pair, skipped, timings, settings)
+    report = pose_report(per_pair, skipped, timings, settings, sweep_rows)
     save_report(report, out)
     if skipped:
         err_console.print(f"[yellow]warning:[/] skipped {len(skipped)} pairs with unreadable images (listed in the report)")
@@ -121,3 +127,6 @@ def pose(
     seeds = f" (mean of {ransac_seeds} RANSAC seeds)" if ransac_seeds > 1 else ""
     console.print(f"{matcher}: {s['pairs']} pairs · AUC@5/10/20 {auc}{seeds} · approx. {approx} · precision {s['precision']:.1f} "
                   f"· matching score {s['matching_score']:.1f} -> {out}")
+    for row in sweep_rows:
+        console.print(f"θ {row['theta']:g}: AUC@5/10/20 {' / '.join(f'{v:.1f}' for v in row['auc'].values())} · precision "
+                      f"{row['precision']:.1f} · {row['matches_per_pair']:.1f} matches per pair")

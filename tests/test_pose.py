@@ -252,6 +252,51 @@ def test_stored_pose_predictions_score_as_the_in_loop_evaluation(scene, tmp_path
     assert code == 2 and not (tmp_path / "z.json").exists()
 
 
+def test_pose_theta_sweep_equals_runs_at_each_theta(scene, tmp_path):
+    """--thetas scores the stored matches (with their scores) at higher match thresholds: each summary is that of a
+    run at that θ, and a stored file is swept again without matching; a θ below the run's, a matcher without a
+    threshold and a predictions file without scores are refused in one line."""
+    import h5py
+
+    from eval_fixtures import tiny_weights
+
+    w = tiny_weights(tmp_path / "w.safetensors", noise=0.02, nn_init=True, alpha_init=1000)
+    stored = tmp_path / "t0.h5"
+    args = ["eval", "pose", "--pairs", str(scene / "synthetic" / "pairs_gt.txt"), "--image-dir",
+            str(scene / "synthetic" / "dense0" / "imgs"), "--weights", str(w), "--max-keypoints", "128", "--max-pairs", "6",
+            "--ransac-seeds", "2"]
+    code, out = _run(args + ["--match-threshold", "0", "--out", str(tmp_path / "t0.json"), "--predictions", str(stored)])
+    assert code == 0, out
+    with h5py.File(stored) as f:  # two θ inside the stored scores, so that both cut
+        scores = np.concatenate([g["matching_scores0"][()][g["matches0"][()] >= 0] for g in f.values()])
+    thetas = [round(float(np.quantile(scores, q)), 3) for q in (0.3, 0.7)]
+    code, out = _run(args + ["--match-threshold", "0", "--out", str(tmp_path / "t0s.json"), "--predictions", str(stored),
+                             "--thetas", ",".join(map(str, thetas))])
+    assert code == 0 and f"θ {thetas[1]:g}: AUC@5/10/20" in out, out
+    report = json.loads((tmp_path / "t0s.json").read_text())
+    sweep = report["theta_sweep"]
+    assert report["predictions_reused"] and [row["theta"] for row in sweep] == thetas
+    assert report["summary"]["matches_per_pair"] > sweep[0]["matches_per_pair"] > sweep[1]["matches_per_pair"] > 0
+    for row in sweep:
+        out_json = tmp_path / f"t{row['theta']}.json"
+        code, out = _run(args + ["--match-threshold", str(row["theta"]), "--out", str(out_json)])
+        assert code == 0, out
+        assert json.loads(out_json.read_text())["summary"] == {k: v for k, v in row.items() if k != "theta"}
+    for extra, msg in [(["--match-threshold", "0.3", "--thetas", "0.2"], "a lower one needs a run at it (--match-threshold)"),
+                       (["--thetas", "0.3,x"], "joined by commas")]:
+        code, out = _run(args + extra + ["--out", str(tmp_path / "e.json")])
+        assert code == 1 and msg in out and "Traceback" not in out, out
+    code, out = _run(args[:6] + ["--matcher", "nn-mutual", "--thetas", "0.5", "--out", str(tmp_path / "e.json")])
+    assert code == 1 and "needs SAM or LightGlue" in out, out
+    with h5py.File(stored, "a") as f:  # a file of before the scores were stored
+        for g in f.values():
+            del g["matching_scores0"]
+    code, out = _run(args + ["--match-threshold", "0", "--out", str(tmp_path / "e.json"), "--predictions", str(stored),
+                             "--thetas", "0.5"])
+    assert code == 1 and "holds no match scores" in out and "Traceback" not in out, out
+    assert not (tmp_path / "e.json").exists()
+
+
 def test_eval_pose_reversed_exchanges_the_images_and_inverts_the_pose(scene, tmp_path):
     """--reversed: each pair's images, names and intrinsics exchanged and T_0to1 inverted. A mutual nearest-neighbour
     matcher is symmetric, so the same matches come back and as many are epipolar-correct (a pose left uninverted

@@ -59,7 +59,7 @@ def main(argv=None) -> int:
                 continue
             m = build_matcher(kind, weights, "cpu")
             samples = megadepth_samples(args.index, None, None, args.max_pairs, [])
-            per_pair, _ = evaluate_pose(samples, m, extractor)
+            per_pair, _, _ = evaluate_pose(samples, m, extractor)
             s = summarize_pose(per_pair)
             results[key] = {"pairs": s["pairs"], "auc": s["auc"], "precision": s["precision"],
                             "matching_score": s["matching_score"],

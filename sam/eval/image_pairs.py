@@ -37,7 +37,7 @@ from ..io import hloc
 from ..io.atomic import atomic_output
 from ..pairs import write_pairs
 from .homography import AUC_THRESHOLDS, evaluate_pair
-from .metrics import summarize
+from .metrics import check_sweep_thetas, matches_above, summarize
 
 RANSAC = "magsac++"  # what `samcli match` and the app estimate with (sam.matching.estimate_geometry)
 POSITIVE_PX = HomographyConfig.positive_px
@@ -209,28 +209,13 @@ def score_image_pairs(pair_set: ImagePairSet, features_path, matches_path, thres
                 m0, s0 = hloc.read_matches(fm, n0, n1, len(kp0))
             except KeyError:
                 raise ValueError(f"{matches_path} has no matches for pair {n0} {n1}") from None
-            if min_score is not None:
-                m0 = np.where(s0 > min_score, m0, -1)
+            m0 = matches_above(m0, s0, min_score)
             H = pair_set.homographies[(n0, n1)]
             gt0, _ = homography_ground_truth(kp0, kp1, H, POSITIVE_PX, NEGATIVE_PX)
             stats = evaluate_pair(kp0, kp1, m0, gt0, H, f0["image_size"], threshold, ransac, ransac_threshold)
             stats.update(pair=f"{n0} {n1}", keypoints0=len(kp0), keypoints1=len(kp1))
             per_pair.append(stats)
     return per_pair, summarize(per_pair, auc_thresholds)
-
-
-def check_sweep_thetas(info: dict, thetas) -> float:
-    """The threshold the matcher of `info` (describe_matcher) ran at, checked to be at most every θ of `thetas`.
-    SAM and LightGlue keep a mutual match when its score exceeds their threshold, and the score does not depend on
-    it, so the matches stored at θ0 re-thresholded at θ ≥ θ0 are exactly those of a run at θ."""
-    run = info.get("match_threshold", info.get("filter_threshold"))
-    if run is None:
-        raise ValueError(f"--thetas needs SAM or LightGlue, whose matches carry their scores, not '{info['name']}'")
-    low = [t for t in thetas if not 0.0 <= t <= 1.0 or t < run]
-    if low:
-        raise ValueError(f"--thetas must lie between the run's threshold ({run:g}) and 1, not {low[0]:g}: a lower one "
-                         "needs a run at it (--threshold)")
-    return float(run)
 
 
 def theta_sweep(pair_set: ImagePairSet, features_path, matches_path, thetas, threshold: float = 3.0,

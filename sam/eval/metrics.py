@@ -135,3 +135,27 @@ def summarize(per_pair: list[dict], auc_thresholds=(1, 3, 5, 10)) -> dict:
         for t, a in zip(auc_thresholds, pose_auc(errors, auc_thresholds)):
             out[f"auc@{t}px"] = 100 * a
     return out
+
+
+# ---------------------------------------------------------------- match thresholds
+def matches_above(matches0, scores0, min_score: float | None) -> np.ndarray:
+    """matches0 [M] with the matches whose score is not above `min_score` unmatched (-1); None keeps them all."""
+    matches0 = np.asarray(matches0)
+    if min_score is None:
+        return matches0
+    return np.where(np.asarray(scores0) > min_score, matches0, -1)
+
+
+def check_sweep_thetas(info: dict, thetas, option: str = "--threshold") -> float:
+    """The threshold the matcher of `info` (a report's matcher_info with its "name") ran at, checked to be at most
+    every θ of `thetas`; `option` is the command's option that sets it, for the error.
+    SAM and LightGlue keep a mutual match when its score exceeds their threshold, and the score does not depend on
+    it, so the matches stored at θ0 re-thresholded at θ ≥ θ0 are exactly those of a run at θ."""
+    run = info.get("match_threshold", info.get("filter_threshold"))
+    if run is None:
+        raise ValueError(f"--thetas needs SAM or LightGlue, whose matches carry their scores, not '{info['name']}'")
+    low = [t for t in thetas if not 0.0 <= t <= 1.0 or t < run]
+    if low:
+        raise ValueError(f"--thetas must lie between the run's threshold ({run:g}) and 1, not {low[0]:g}: a lower one "
+                         f"needs a run at it ({option})")
+    return float(run)

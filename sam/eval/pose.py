@@ -26,7 +26,7 @@ import numpy as np
 from ..cancel import check_cancelled
 from ..features.base import pair_input
 from ..io import hloc
-from .metrics import approximate_auc, pose_auc
+from .metrics import approximate_auc, check_sweep_thetas, matches_above, pose_auc
 
 THRESHOLDS = (5, 10, 20)
 EPIPOLAR_THRESHOLD = 5e-4
@@ -338,12 +338,13 @@ def megadepth_samples(index, root=None, resize: int | None = 960, max_pairs: int
 
 # ---------------------------------------------------------------- the evaluation: predict -> h5 -> score
 PREDICTION_KEYS = ("keypoints0", "keypoints1", "matches0", "K0", "K1", "T_0to1", "image_size0", "image_size1")
+SCORES_KEY = "matching_scores0"  # stored since --thetas; older predictions files lack it
 
 
 def predict_pose(samples, matcher, extractor, predictions, attrs: dict | None = None, progress=None) -> dict:
     """Features of `extractor` and matches of `matcher` (sam.eval.baselines.EvalMatcher) for every sample, into the
     h5 `predictions`: one group per pair (in sample order) with keypoints0/1 (pixels of the evaluated images),
-    matches0, K0, K1, T_0to1, image_size0/1 and the names; root `attrs` record what made it. An image in many
+    matches0, matching_scores0, K0, K1, T_0to1, image_size0/1 and the names; root `attrs` record what made it. An image in many
     pairs is extracted once. `progress(name0, name1)` after each pair. -> seconds per stage."""
     import zlib
     from collections import OrderedDict
@@ -367,10 +368,11 @@ def predict_pose(samples, matcher, extractor, predictions, attrs: dict | None = 
             f0, f1 = features(s.name0, s.image0), features(s.name1, s.image1)
             timings["features"] += time.perf_counter() - t
             t = time.perf_counter()
-            matches0 = matcher(pair_input(f0, f1))["matches0"][0].cpu().numpy()
+            out = matcher(pair_input(f0, f1))
+            matches0, scores0 = (out[k][0].cpu().numpy() for k in ("matches0", SCORES_KEY))
             timings["matching"] += time.perf_counter() - t
             writer.add(f"{i:07d}", {"keypoints0": f0.keypoints, "keypoints1": f1.keypoints,
-                                    "matches0": matches0.astype(np.int64), "K0": s.K0, "K1": s.K1, "T_0to1": s.T_0to1,
+                                    "matches0": matches0.astype(np.int64), SCORES_KEY: scores0.astype(np.float32), "K0": s.K0, "K1": s.K1, "T_0to1": s.T_0to1,
                                     "image_size0": np.array(f0.image_size), "image_size1": np.array(f1.image_size),
                                     "name0": np.bytes_(s.name0.encode()), "name1": np.bytes_(s.name1.encode())})
             writer.maybe_commit()
@@ -382,9 +384,10 @@ def predict_pose(samples, matcher, extractor, predictions, attrs: dict | None = 
 
 
 def score_pose(predictions, threshold_px: float = 1.0, confidence: float = 0.99999, method: str = "ransac",
-               seeds: int = 1) -> tuple[list[dict], float]:
+               seeds: int = 1, min_score: float | None = None) -> tuple[list[dict], float]:
     """(per-pair records, RANSAC seconds) of stored predictions: no extractor or matcher runs, so re-scoring with
-    another RANSAC setting or more seeds is cheap."""
+    another RANSAC setting or more seeds is cheap. `min_score`: only the stored matches scored above it count
+    (`pose_theta_sweep`)."""
     per_pair, t_ransac = [], 0.0
     with hloc.open_h5(predictions) as f:
         for key in sorted(f):
@@ -393,6 +396,11 @@ def score_pose(predictions, threshold_px: float = 1.0, confidence: float = 0.999
             if any(k not in g for k in PREDICTION_KEYS):
                 raise ValueError(f"{predictions}: pair {key} is incomplete")
             d = {k: np.asarray(g[k][()]) for k in PREDICTION_KEYS}
+            if min_score is not None:
+                if SCORES_KEY not in g:
+                    raise ValueError(f"{predictions} holds no match scores (it was written before they were stored): "
+                                     "run the matcher again to score other thresholds")
+                d["matches0"] = matches_above(d["matches0"], g[SCORES_KEY][()], min_score)
             t = time.perf_counter()
             rec = evaluate_pose_pair(d["keypoints0"], d["keypoints1"], d["matches0"], d["K0"], d["K1"], d["T_0to1"],
                                      threshold_px, confidence, method, seeds)
@@ -403,33 +411,47 @@ def score_pose(predictions, threshold_px: float = 1.0, confidence: float = 0.999
     return per_pair, t_ransac
 
 
+def pose_theta_sweep(predictions, thetas, threshold_px: float = 1.0, confidence: float = 0.99999,
+                     method: str = "ransac", seeds: int = 1) -> list[dict]:
+    """[{"theta", **summarize_pose}] of the stored matches at each θ of `thetas` (each ≥ the run's:
+    sam.eval.metrics.check_sweep_thetas): what a run at each θ would give, without matching again."""
+    return [{"theta": float(t), **summarize_pose(score_pose(predictions, threshold_px, confidence, method, seeds,
+                                                            min_score=t)[0])} for t in thetas]
+
+
 def evaluate_pose(samples, matcher, extractor, threshold_px: float = 1.0, confidence: float = 0.99999,
                   method: str = "ransac", progress=None, predictions=None, attrs: dict | None = None,
-                  seeds: int = 1) -> tuple[list[dict], dict]:
+                  seeds: int = 1, thetas=()) -> tuple[list[dict], dict, list[dict]]:
     """`predict_pose` into `predictions` (default: a temporary file, removed after), then `score_pose`. An existing
     `predictions` file of the same run (its root `attrs`) is scored again without reading a sample or running the
-    matcher; one of another run is refused. -> (per-pair records, seconds per stage)."""
+    matcher; one of another run is refused. With `thetas` (SAM or LightGlue; each ≥ the run's threshold), the
+    stored matches are also scored at each θ (`pose_theta_sweep`). -> (per-pair records, seconds per stage, the
+    sweep's summaries)."""
     import contextlib
     import tempfile
 
+    if thetas:
+        check_sweep_thetas({**matcher.info, "name": matcher.name}, thetas, "--match-threshold")  # before anything runs
     if predictions is not None and Path(predictions).exists():
         hloc.check_predictions(predictions, attrs or {})
         per_pair, t_ransac = score_pose(predictions, threshold_px, confidence, method, seeds)
-        return per_pair, {"features": 0.0, "matching": 0.0, "ransac": t_ransac}
+        sweep = pose_theta_sweep(predictions, thetas, threshold_px, confidence, method, seeds)
+        return per_pair, {"features": 0.0, "matching": 0.0, "ransac": t_ransac}, sweep
     with contextlib.ExitStack() as stack:
         if predictions is None:
             predictions = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sam-pose-"))) / "pose.h5"
         timings = predict_pose(samples, matcher, extractor, predictions, attrs, progress)
         if not Path(predictions).exists():  # every sample was skipped: nothing was written
-            return [], {**timings, "ransac": 0.0}
+            return [], {**timings, "ransac": 0.0}, []
         per_pair, timings["ransac"] = score_pose(predictions, threshold_px, confidence, method, seeds)
-    return per_pair, timings
+        sweep = pose_theta_sweep(predictions, thetas, threshold_px, confidence, method, seeds)
+    return per_pair, timings, sweep
 
 
-def pose_report(per_pair: list[dict], skipped: list, timings: dict, settings: dict) -> dict:
+def pose_report(per_pair: list[dict], skipped: list, timings: dict, settings: dict, sweep=()) -> dict:
     """The JSON report: settings (matcher, features, image size, RANSAC method / threshold / confidence),
-    the summary, skipped pairs, and one record per pair."""
+    the summary, the θ sweep's summaries (when there is one), skipped pairs, and one record per pair."""
     sizes = sorted({tuple(p[k]) for p in per_pair for k in ("image_size0", "image_size1") if k in p})
     return {"task": "pose", **settings, "image_sizes": [list(s) for s in sizes], "summary": summarize_pose(per_pair),
-            "skipped": [list(s) for s in skipped],
+            **({"theta_sweep": list(sweep)} if sweep else {}), "skipped": [list(s) for s in skipped],
             "timings_s": {k: round(v, 3) for k, v in timings.items()}, "per_pair": per_pair}
