@@ -42,6 +42,8 @@ def reconstruct(
     features: Optional[str] = typer.Option(None, "--features", help="Local features (default: what the matcher was trained on; nn-ratio: rootsift)."),
     max_keypoints: int = typer.Option(DEFAULT_MAX_KEYPOINTS, "--max-keypoints", min=1),
     resize: Optional[int] = typer.Option(None, "--resize", min=0, help=RESIZE_HELP),
+    threshold: Optional[float] = typer.Option(None, "--threshold", min=0.0, max=1.0, help="Match threshold θ (SAM: default "
+                                              "the weights' own; LightGlue: its filter threshold), as in match-pairs."),
     camera_mode: str = typer.Option("auto", "--camera-mode", help="COLMAP cameras: auto | single | per-folder | per-image."),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", min=1, help="Pairs per model call (default: 1 on CPU, 8 on CUDA)."),
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
@@ -59,8 +61,8 @@ def reconstruct(
     with progress_bar(transient=True) as bar:
         summary = run(images, out, pairs_mode=pairs_mode, window=window, loop_closures=loop_closures,
                       num_matched=num_matched, matcher=matcher, weights=weights, features=features,
-                      max_keypoints=max_keypoints, resize=resize, batch_size=batch_size, camera_mode=camera_mode,
-                      device=device, dtype=dtype, ray=ray, ray_workers=ray_workers, ray_threads=ray_threads,
+                      max_keypoints=max_keypoints, resize=resize, threshold=threshold, batch_size=batch_size,
+                      camera_mode=camera_mode, device=device, dtype=dtype, ray=ray, ray_workers=ray_workers, ray_threads=ray_threads,
                       seed=seed, min_model_size=min_model_size, progress=stage_progress(bar),
                       log=lambda message: bar.console.print(message, highlight=False, soft_wrap=True))
     model = summary["model"]

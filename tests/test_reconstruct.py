@@ -117,6 +117,34 @@ def test_rerun_skips_and_resumes(scene, first, tmp_path):
     assert json.loads((o / "summary.json").read_text())["model"]["cameras"] == VIEWS - 1
 
 
+def test_threshold_reaches_the_matches(scene, tmp_path):
+    """--threshold is SAM's θ in the matching step, as in match-pairs: the matches file records it, every kept match
+    scores above it, and a higher θ keeps a subset of a lower one's matches."""
+    from eval_fixtures import tiny_weights
+
+    w = tiny_weights(tmp_path / "w.safetensors", noise=0.02, nn_init=True, alpha_init=1000)
+    kept = {}
+    for theta in (0.05, 0.5):
+        out = tmp_path / f"t{theta}"
+        args = ["reconstruct", str(scene["images"]), str(out), "--weights", str(w), "--max-keypoints", "512",
+                "--device", "cpu", "--camera-mode", "single", "--threshold", str(theta), "--pairs-mode", "sequential",
+                "--window", "1"]
+        r = CliRunner().invoke(app, args)
+        # a tiny model may register too few images for a model (exit 2, "no model"): the matches are the point here
+        assert r.exit_code == 0 or (r.exit_code == 2 and "no model" in r.output), r.output
+        assert hloc.root_attrs(out / "matches.h5")["sam_match_threshold"] == theta
+        with h5py.File(out / "matches.h5", "r") as f:
+            kept[theta] = {}
+            for n0, n1 in hloc.read_pairs(out / "pairs.txt"):
+                m0, s0 = hloc.read_matches(f, n0, n1, None)
+                assert (s0[m0 >= 0] > theta).all()
+                kept[theta][n0, n1] = {(i, int(j)) for i, j in enumerate(m0) if j >= 0}
+    assert sum(map(len, kept[0.05].values())) > sum(map(len, kept[0.5].values())) > 0
+    assert all(kept[0.5][p] <= kept[0.05][p] for p in kept[0.5])
+    r = CliRunner().invoke(app, ["reconstruct", str(scene["images"]), str(tmp_path / "bad"), "--threshold", "1.5"])
+    assert r.exit_code == 2 and not (tmp_path / "bad").exists()
+
+
 def test_colmap_log_kept_off_the_console(first, scene, tmp_path, capfd):
     capfd.readouterr()
     r = run_cli(scene, tmp_path / "quiet", "--pairs-mode", "sequential", "--window", "2")
