@@ -344,8 +344,8 @@ SCORES_KEY = "matching_scores0"  # stored since --thetas; older predictions file
 def predict_pose(samples, matcher, extractor, predictions, attrs: dict | None = None, progress=None) -> dict:
     """Features of `extractor` and matches of `matcher` (sam.eval.baselines.EvalMatcher) for every sample, into the
     h5 `predictions`: one group per pair (in sample order) with keypoints0/1 (pixels of the evaluated images),
-    matches0, matching_scores0, K0, K1, T_0to1, image_size0/1 and the names; root `attrs` record what made it. An image in many
-    pairs is extracted once. `progress(name0, name1)` after each pair. -> seconds per stage."""
+    matches0, matching_scores0, K0, K1, T_0to1, image_size0/1 and the names; root `attrs` record what made it. An
+    image in many pairs is extracted once. `progress(name0, name1)` after each pair. -> seconds per stage."""
     import zlib
     from collections import OrderedDict
 
@@ -372,7 +372,8 @@ def predict_pose(samples, matcher, extractor, predictions, attrs: dict | None = 
             matches0, scores0 = (out[k][0].cpu().numpy() for k in ("matches0", SCORES_KEY))
             timings["matching"] += time.perf_counter() - t
             writer.add(f"{i:07d}", {"keypoints0": f0.keypoints, "keypoints1": f1.keypoints,
-                                    "matches0": matches0.astype(np.int64), SCORES_KEY: scores0.astype(np.float32), "K0": s.K0, "K1": s.K1, "T_0to1": s.T_0to1,
+                                    "matches0": matches0.astype(np.int64), SCORES_KEY: scores0.astype(np.float32),
+                                    "K0": s.K0, "K1": s.K1, "T_0to1": s.T_0to1,
                                     "image_size0": np.array(f0.image_size), "image_size1": np.array(f1.image_size),
                                     "name0": np.bytes_(s.name0.encode()), "name1": np.bytes_(s.name1.encode())})
             writer.maybe_commit()
