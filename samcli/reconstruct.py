@@ -62,8 +62,8 @@ def reconstruct(
         summary = run(images, out, pairs_mode=pairs_mode, window=window, loop_closures=loop_closures,
                       num_matched=num_matched, matcher=matcher, weights=weights, features=features,
                       max_keypoints=max_keypoints, resize=resize, threshold=threshold, batch_size=batch_size,
-                      camera_mode=camera_mode, device=device, dtype=dtype, ray=ray, ray_workers=ray_workers, ray_threads=ray_threads,
-                      seed=seed, min_model_size=min_model_size, progress=stage_progress(bar),
+                      camera_mode=camera_mode, device=device, dtype=dtype, ray=ray, ray_workers=ray_workers,
+                      ray_threads=ray_threads, seed=seed, min_model_size=min_model_size, progress=stage_progress(bar),
                       log=lambda message: bar.console.print(message, highlight=False, soft_wrap=True))
     model = summary["model"]
     if model is None:
