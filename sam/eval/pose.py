@@ -435,8 +435,9 @@ def evaluate_pose(samples, matcher, extractor, threshold_px: float = 1.0, confid
         check_sweep_thetas({**matcher.info, "name": matcher.name}, thetas, "--match-threshold")  # before anything runs
     if predictions is not None and Path(predictions).exists():
         hloc.check_predictions(predictions, attrs or {})
-        per_pair, t_ransac = score_pose(predictions, threshold_px, confidence, method, seeds)
+        # the sweep first: a file written before scores were stored is refused at its first pair, not after a full scoring
         sweep = pose_theta_sweep(predictions, thetas, threshold_px, confidence, method, seeds)
+        per_pair, t_ransac = score_pose(predictions, threshold_px, confidence, method, seeds)
         return per_pair, {"features": 0.0, "matching": 0.0, "ransac": t_ransac}, sweep
     with contextlib.ExitStack() as stack:
         if predictions is None:
