@@ -165,6 +165,8 @@ def synthetic_scene(
     textures: str = typer.Option("auto", "--textures", help="auto (system wallpapers, else procedural) | procedural | a photo folder."),
     photometric: Optional[str] = typer.Option(None, "--photometric", help="Degrade every view as a camera would "
                                               "(exposure, tone, blur, noise; JPEG): moderate | hard, the capture-pairs presets."),
+    layout: str = typer.Option("textured", "--layout", help="textured (photos on every surface) | room (painted walls, "
+                               "a low-contrast floor, photos only on the boxes and three posters; the same cameras)."),
     overwrite: bool = typer.Option(False, "--overwrite"),
 ):
     """Render a small textured scene with exact depth and poses (images, depth .h5, COLMAP model, scene_info, GT pairs)."""
@@ -177,7 +179,7 @@ def synthetic_scene(
     with progress_bar() as bar:
         task = bar.add_task("views", total=views, info="")
         report = make_scene(out, views, seed, tuple(size), name, textures, overwrite=overwrite,
-                            progress=lambda: bar.advance(task), photometric=photometric)
+                            progress=lambda: bar.advance(task), photometric=photometric, layout=layout)
     ov = np.minimum(report["overlap"], report["overlap"].T)
     off = ov[~np.eye(len(ov), dtype=bool)]
     span = f"overlap {off.min():.2f}..{off.max():.2f}" if len(off) else "one view"

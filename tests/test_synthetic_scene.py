@@ -33,9 +33,18 @@ def test_layout_and_colmap_model(scene):
         assert info.image_paths[k].endswith(view.name)
 
 
-def test_observations_reproject_exactly_onto_the_depth_maps(scene):
-    """Every 3D point of the model projects onto its stored 2D observation, and the depth map there is its z."""
-    out, _ = scene
+@pytest.fixture(scope="module")
+def room(tmp_path_factory):
+    out = tmp_path_factory.mktemp("room")
+    report = make_scene(out, views=5, seed=0, size=SIZE, textures="procedural", layout="room")
+    return out, report
+
+
+@pytest.mark.parametrize("which", ["scene", "room"])
+def test_observations_reproject_exactly_onto_the_depth_maps(which, request):
+    """Every 3D point of the model projects onto its stored 2D observation, and the depth map there is its z
+    (in the room too, where each poster is a plane a centimetre in front of its wall)."""
+    out, _ = request.getfixturevalue(which)
     dense = out / "synthetic" / "dense0"
     views, points = colmap.read_model(dense / "sparse")
     checked = 0
@@ -133,4 +142,49 @@ def test_photometric_scene_keeps_the_geometry_and_degrades_every_view(scene, tmp
 def test_photometric_strength_is_checked_before_any_work(tmp_path):
     result = CliRunner().invoke(app, ["prepare", "synthetic-scene", "--out", str(tmp_path / "s"), "--photometric", "extreme"])
     assert result.exit_code == 1 and "unknown strength 'extreme'" in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "s").exists()
+
+
+def test_room_layout_has_the_same_cameras_and_texture_only_on_boxes_and_posters(scene, room):
+    """layout "room": the textured layout's cameras (same seed), painted walls and a low-contrast floor, so far
+    fewer keypoints; photos on the boxes and on three posters that lie on their walls, just in front of them."""
+    import json
+
+    import cv2
+
+    (tex_out, tex), (room_out, _) = scene, room
+    a, b = (load_scene_info(o / "scene_info" / "synthetic.npz", o) for o in (tex_out, room_out))
+    np.testing.assert_array_equal(a.poses, b.poses)
+    np.testing.assert_array_equal(a.intrinsics, b.intrinsics)
+    assert json.loads((room_out / "synthetic" / "scene.json").read_text())["layout"] == "room"
+
+    rng = np.random.default_rng(3)
+    textures = [procedural_texture(rng, 256) for _ in range(6)]
+    textured = {p.name: p for p in build_planes(textures, np.random.default_rng(0))}
+    planes = {p.name: p for p in build_planes(textures, np.random.default_rng(0), "room", np.random.default_rng(1))}
+    assert set(planes) - set(textured) == {"poster_0", "poster_1", "poster_2"}
+    for name in ("back_wall", "left_wall", "away_wall"):
+        assert planes[name].texture.std() < 0.1 * textured[name].texture.std()
+    assert planes["ground"].texture.std() < 0.35 * textured["ground"].texture.std()
+    for name in ("box_a_0", "box_b_4"):
+        np.testing.assert_array_equal(planes[name].texture, textured[name].texture)
+    for k, wall in ((0, "back_wall"), (1, "back_wall"), (2, "left_wall")):
+        poster, w = planes[f"poster_{k}"], textured[wall]
+        normal = -np.cross(w.u, w.v) / w.area     # u x v points out of the room for both walls
+        assert np.isclose((poster.origin - w.origin) @ normal, 0.01)
+        for corner in (poster.origin, poster.origin + poster.u + poster.v):   # inside the wall's extent
+            ab = np.linalg.lstsq(np.stack([w.u, w.v], 1), corner - w.origin, rcond=None)[0]
+            assert (ab > 0).all() and (ab < 1).all()
+        assert poster.texture.std() > 20
+
+    sift = cv2.SIFT_create()
+    counts = [[len(sift.detect(cv2.imread(str(o / p), cv2.IMREAD_GRAYSCALE), None)) for p in info.image_paths[:4]]
+              for o, info in ((tex_out, a), (room_out, b))]
+    assert sum(counts[1]) < 0.6 * sum(counts[0]) and all(r < 0.8 * t for t, r in zip(*counts)), counts
+    assert min(counts[1]) > 20, counts   # the boxes and posters still give keypoints
+
+
+def test_unknown_layout_is_refused_before_any_work(tmp_path):
+    result = CliRunner().invoke(app, ["prepare", "synthetic-scene", "--out", str(tmp_path / "s"), "--layout", "cave"])
+    assert result.exit_code == 1 and "unknown layout 'cave'" in result.output and "Traceback" not in result.output
     assert not (tmp_path / "s").exists()

@@ -9,7 +9,8 @@
 # The equal-time control (docs/experiments.md): EXTRACTION= OUT=data/control SCENES_DIR=data/parallax_c makes the same
 # pairs with features at the views' own size; it renders no scene twice (the scenes of data/parallax_m are linked).
 # PHOTOMETRIC=hard (or moderate) renders the scenes anew, every view degraded as a camera would (`synthetic-scene
-# --photometric`): the same cameras and geometry as the clean scenes, capture-like pixels.
+# --photometric`): the same cameras and geometry as the clean scenes, capture-like pixels. LAYOUT=room renders rooms
+# instead (`synthetic-scene --layout room`: painted walls, photos on the boxes and posters only; the same cameras).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 TRAIN_PAIRS=${TRAIN_PAIRS:-300}
@@ -19,12 +20,13 @@ EXTRACTION=${EXTRACTION---as-matched}   # empty: features at the views' own size
 OUT=${OUT:-data/matched}
 SCENES_DIR=${SCENES_DIR:-data/parallax_m}
 PHOTOMETRIC=${PHOTOMETRIC:-}
+LAYOUT=${LAYOUT:-}
 [ -d data/train_photos ] && [ -d data/val_photos ] || { echo "error: no photo split: run tools/make_aliked_data.sh first" >&2; exit 1; }
 # existing scenes are skipped, so degraded ones need a folder of their own, not the clean scenes' folder
-[ -z "$PHOTOMETRIC" ] || [ "$SCENES_DIR" != data/parallax_m ] || { echo "error: PHOTOMETRIC needs its own SCENES_DIR (data/parallax_m holds the clean scenes)" >&2; exit 1; }
+[ -z "$PHOTOMETRIC$LAYOUT" ] || [ "$SCENES_DIR" != data/parallax_m ] || { echo "error: PHOTOMETRIC and LAYOUT need their own SCENES_DIR (data/parallax_m holds the clean textured scenes)" >&2; exit 1; }
 mkdir -p "$OUT" "$SCENES_DIR"
 for s in data/parallax_m/scene*; do  # the rendered scenes are the same whatever the extraction
-  [ -n "$PHOTOMETRIC" ] || [ "$SCENES_DIR" = data/parallax_m ] || [ -e "$SCENES_DIR/${s##*/}" ] || ln -s "$(realpath "$s")" "$SCENES_DIR/"
+  [ -n "$PHOTOMETRIC$LAYOUT" ] || [ "$SCENES_DIR" = data/parallax_m ] || [ -e "$SCENES_DIR/${s##*/}" ] || ln -s "$(realpath "$s")" "$SCENES_DIR/"
 done
 log() { echo "[$(date +%H:%M:%S)] $*"; }
 source tools/scene_helpers.sh  # scene_depth_pairs
@@ -34,7 +36,7 @@ log "homography pairs; rendered scenes"
       --out $OUT/train.h5 --num-pairs "$TRAIN_PAIRS" --seed 11 >/dev/null
   [ -f $OUT/val.h5 ] || samcli prepare homography --images data/val_photos --features aliked $EXTRACTION \
       --out $OUT/val.h5 --num-pairs "$VAL_PAIRS" --seed 12 >/dev/null; } &
-SCENE_FLAGS=${PHOTOMETRIC:+--photometric $PHOTOMETRIC} CACHE_FLAGS=$EXTRACTION scene_depth_pairs "$SCENES_DIR" data/train_photos 100 $((100 + SCENES - 1)) aliked index.npz \
+SCENE_FLAGS="${PHOTOMETRIC:+--photometric $PHOTOMETRIC} ${LAYOUT:+--layout $LAYOUT}" CACHE_FLAGS=$EXTRACTION scene_depth_pairs "$SCENES_DIR" data/train_photos 100 $((100 + SCENES - 1)) aliked index.npz \
     $OUT/parallax_train.h5 &
 wait
 unset OMP_NUM_THREADS

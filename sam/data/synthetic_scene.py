@@ -2,7 +2,9 @@
 
 Textured planes (ground, walls, two boxes, and a wall behind the cameras) are rendered by plane-induced
 homographies (cv2.warpPerspective, 2x supersampled) with a per-pixel z-buffer, so depth maps and poses are
-exact. Views go round the scene from high to low overlap with view 0; the last view looks away (no overlap).
+exact. Layout "room" makes it look like an indoor room rather than a photo collage: painted walls with only a
+gentle shading, a low-contrast floor, and the photos only on the boxes (furniture) and on three posters hung on
+the walls; the cameras are the same as the textured layout's of the same seed. Views go round the scene from high to low overlap with view 0; the last view looks away (no overlap).
 With `photometric` ("moderate" | "hard", the capture presets of `sam.data.capture`) every view is also degraded
 as a camera would (exposure, tone curve, defocus, motion blur, noise) and written as JPEG at a drawn quality: the
 geometry stays exact, the pixels look like capture rather than like a render.
@@ -35,6 +37,7 @@ from .prepare import source_group
 from .megadepth import SceneInfo, overlap_matrix, save_scene_info
 
 PHOTO_DIRS = ("/usr/share/backgrounds", "/usr/share/wallpapers")
+LAYOUTS = ("textured", "room")
 TEXTURE_SIDE = 1024
 PAIR_MIN_OVERLAP = 0.1
 
@@ -202,17 +205,60 @@ def _box(center, size, textures, rng, name) -> list[Plane]:
     return planes
 
 
-def build_planes(textures: list[np.ndarray], rng: np.random.Generator) -> list[Plane]:
-    """Ground, back and left walls, two boxes, and a wall behind the cameras (for the no-overlap view)."""
+def painted(texture: np.ndarray) -> np.ndarray:
+    """A painted surface of the photo's mean grey: only its lightest shading (a blur over an eighth of its side)
+    at a tenth of the contrast, so a wall lit unevenly but with nothing to detect on it."""
+    x = texture.astype(np.float32)
+    shade = cv2.GaussianBlur(x, (0, 0), max(x.shape) / 8)
+    out = x.mean() + 0.1 * (shade - shade.mean())
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+
+def low_contrast(texture: np.ndarray, contrast: float = 0.3, blur: float = 2.0) -> np.ndarray:
+    """A floor: the photo softened (blur in texture pixels) and at `contrast` of its spread round its mean."""
+    x = cv2.GaussianBlur(texture.astype(np.float32), (0, 0), blur)
+    return np.clip(x.mean() + contrast * (x - x.mean()) + 0.5, 0, 255).astype(np.uint8)
+
+
+def _posters(textures, rng) -> list[Plane]:
+    """Two posters on the back wall and one on the left wall, a centimetre in front of them (a separate plane
+    each, so the z-buffer and depth maps stay exact)."""
+    out = []
+    for k, (tex, (w, h)) in enumerate(zip(textures, [(1.6, 1.1), (1.0, 1.3), (1.3, 0.9)])):
+        top = rng.uniform(2.6, 3.5)
+        if k < 2:   # back wall (y = 5, seen from -y): u along +x
+            x0 = rng.uniform(-4.5, -0.5 - w) if k == 0 else rng.uniform(0.5, 4.5 - w)
+            origin, u = np.array([x0, 4.99, top]), np.array([w, 0, 0])
+        else:       # left wall (x = -5, seen from +x): u along -y
+            y0 = rng.uniform(-2.5 + w, 4.5)
+            origin, u = np.array([-4.99, y0, top]), np.array([0, -w, 0])
+        th, tw = tex.shape
+        ch, cw = (th, int(th * w / h)) if th * w / h <= tw else (int(tw * h / w), tw)
+        crop = tex[(th - ch) // 2:(th - ch) // 2 + ch, (tw - cw) // 2:(tw - cw) // 2 + cw]
+        out.append(Plane(origin, u, np.array([0, 0, -h]), crop, 1.0, f"poster_{k}"))
+    return out
+
+
+def build_planes(textures: list[np.ndarray], rng: np.random.Generator, layout: str = "textured",
+                 poster_rng: np.random.Generator | None = None) -> list[Plane]:
+    """Ground, back and left walls, two boxes, and a wall behind the cameras (for the no-overlap view).
+    layout "room": the walls painted, the ground low-contrast, and three posters (drawn by `poster_rng`) on the walls."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown layout {layout!r}: {' | '.join(LAYOUTS)}")
     t = textures
+    room = layout == "room"
+    ground, back, left, away = (low_contrast(t[0]), painted(t[1]), painted(t[2]), painted(t[5])) if room \
+        else (t[0], t[1], t[2], t[5])
     planes = [
-        Plane(np.array([-5.0, -3.0, 0.0]), np.array([10.0, 0, 0]), np.array([0, 8.0, 0]), t[0], 0.9, "ground"),
-        Plane(np.array([-5.0, 5.0, 4.0]), np.array([10.0, 0, 0]), np.array([0, 0, -4.0]), t[1], 1.0, "back_wall"),
-        Plane(np.array([-5.0, -3.0, 4.0]), np.array([0, 8.0, 0]), np.array([0, 0, -4.0]), t[2], 0.8, "left_wall"),
-        Plane(np.array([-8.0, -12.0, 6.0]), np.array([16.0, 0, 0]), np.array([0, 0, -6.0]), t[5], 1.0, "away_wall"),
+        Plane(np.array([-5.0, -3.0, 0.0]), np.array([10.0, 0, 0]), np.array([0, 8.0, 0]), ground, 0.9, "ground"),
+        Plane(np.array([-5.0, 5.0, 4.0]), np.array([10.0, 0, 0]), np.array([0, 0, -4.0]), back, 1.0, "back_wall"),
+        Plane(np.array([-5.0, -3.0, 4.0]), np.array([0, 8.0, 0]), np.array([0, 0, -4.0]), left, 0.8, "left_wall"),
+        Plane(np.array([-8.0, -12.0, 6.0]), np.array([16.0, 0, 0]), np.array([0, 0, -6.0]), away, 1.0, "away_wall"),
     ]
     planes += _box((-1.5, 1.8), (1.6, 1.2, 1.3), [t[3]], rng, "box_a")
     planes += _box((1.6, 0.6), (1.0, 1.0, 2.0), [t[4]], rng, "box_b")
+    if room:
+        planes += _posters([t[1], t[2], t[5]], poster_rng or np.random.default_rng(0))
     return planes
 
 
@@ -339,9 +385,10 @@ def observe(points: np.ndarray, view: View, depth: np.ndarray, tolerance: float 
 # ---------------------------------------------------------------- the whole scene on disk
 def make_scene(out, views: int = 6, seed: int = 0, size=(640, 480), name: str = "synthetic", textures: str = "auto",
                point_density: float = 40.0, cameras: list[View] | None = None, overwrite: bool = False,
-               progress=None, photometric: str | None = None) -> dict:
+               progress=None, photometric: str | None = None, layout: str = "textured") -> dict:
     """Render the scene into `out` (layout in the module docstring). Returns a summary with the overlap matrix.
-    photometric: None (clean PNG renders) or a capture strength ("moderate", "hard") each view is degraded by."""
+    photometric: None (clean PNG renders) or a capture strength ("moderate", "hard") each view is degraded by.
+    layout: "textured" (photos on every surface) or "room" (painted walls, posters; the same cameras)."""
     import h5py
 
     out = Path(out)
@@ -354,11 +401,14 @@ def make_scene(out, views: int = 6, seed: int = 0, size=(640, 480), name: str = 
     if W < 32 or H < 32:
         raise ValueError(f"image size {W}x{H} is too small (32x32 at least)")
     camera_cfg = capture_config(photometric) if photometric else None  # unknown strengths fail before any work
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown layout {layout!r}: {' | '.join(LAYOUTS)}")
     rng = np.random.default_rng(seed)
     # the degradations draw from their own stream, so a scene's geometry and textures do not depend on them
     photo_rng = np.random.default_rng([seed, 1])
     tex, tex_names = load_textures(6, rng, textures)
-    planes = build_planes(tex, rng)
+    # the posters draw from their own stream, so both layouts of a seed have the same boxes and cameras
+    planes = build_planes(tex, rng, layout, np.random.default_rng([seed, 2]))
     cams = cameras or default_cameras(views, size, rng)
     dense = scene_dir / "dense0"
     for sub in ("imgs", "depths", "sparse"):
@@ -410,7 +460,7 @@ def make_scene(out, views: int = 6, seed: int = 0, size=(640, 480), name: str = 
     meta = {"name": name, "seed": seed, "size": list(size), "textures": tex_names,
             "cameras": [{"K": v.K.tolist(), "T_world_to_cam": v.T.tolist()} for v in cams],
             "planes": [{"name": p.name, "origin": p.origin.tolist(), "u": p.u.tolist(), "v": p.v.tolist()} for p in planes],
-            "overlap": overlap.tolist(), "photometric": photometric, "degradations": degradations}
+            "overlap": overlap.tolist(), "photometric": photometric, "degradations": degradations, "layout": layout}
     write_text_atomic(scene_dir / "scene.json", json.dumps(meta, indent=1) + "\n")
     return {"scene_dir": scene_dir, "views": len(cams), "points3D": len(used), "pairs_gt": len(lines),
             "overlap": overlap, "textures": tex_names}
