@@ -39,6 +39,8 @@ def pose(
     thetas: Optional[str] = typer.Option(None, "--thetas", help="Also score the stored matches at these higher match "
                                          "thresholds, comma-separated (SAM, LightGlue; each ≥ the run's): what a run at "
                                          "each would give, for choosing θ on validation pairs."),
+    sweep_reports: bool = typer.Option(False, "--sweep-reports", help="With --thetas, also write each θ's whole report "
+                                       "(per-pair records) as OUT-STEM.thetaθ.json, for `samcli eval compare`."),
     max_pairs: Optional[int] = typer.Option(None, "--max-pairs", min=1),
     device: str = typer.Option("cpu", "--device"),
     overwrite: bool = typer.Option(False, "--overwrite"),
@@ -51,6 +53,7 @@ def pose(
 
     from sam.eval.pose import (RANSAC_METHODS, evaluate_pose, megadepth_samples, pairs_file_samples, pose_report,
                                read_pose_pairs, reverse_samples)
+    from sam.eval.pose import sweep_reports as pose_sweep_reports
     from sam.eval.report import save_report
     from sam.defaults import DEFAULT_MAX_KEYPOINTS
     from sam.features import build_extractor
@@ -71,6 +74,11 @@ def pose(
     if as_matched and resize is not None:
         raise ValueError("--as-matched reads every image at its own size and resizes it as the matcher is used: drop --resize")
     sweep = parse_thetas(thetas) if thetas else ()
+    if sweep_reports and not sweep:
+        raise ValueError("--sweep-reports writes the reports of --thetas: give --thetas too")
+    for t in sweep if sweep_reports else ():
+        if sweep_report_path(out, t).exists() and not overwrite:
+            raise FileExistsError(f"{sweep_report_path(out, t)} exists (use --overwrite to replace it)")
     if max_keypoints is None:
         max_keypoints = DEFAULT_MAX_KEYPOINTS if as_matched else 1024
     m = build_matcher(matcher, weights, device, match_threshold=match_threshold, ratio=ratio)
@@ -119,6 +127,9 @@ def pose(
                 "predictions_reused": reuse, **source}
     report = pose_report(per_pair, skipped, timings, settings, sweep_rows)
     save_report(report, out)
+    if sweep_reports:
+        for row, swept in zip(sweep_rows, pose_sweep_reports(report, sweep_rows)):
+            save_report(swept, sweep_report_path(out, row["theta"]))
     if skipped:
         err_console.print(f"[yellow]warning:[/] skipped {len(skipped)} pairs with unreadable images (listed in the report)")
     s = report["summary"]
@@ -127,6 +138,12 @@ def pose(
     seeds = f" (mean of {ransac_seeds} RANSAC seeds)" if ransac_seeds > 1 else ""
     console.print(f"{matcher}: {s['pairs']} pairs · AUC@5/10/20 {auc}{seeds} · approx. {approx} · precision {s['precision']:.1f} "
                   f"· matching score {s['matching_score']:.1f} -> {out}")
-    for row in sweep_rows:
+    for row in report.get("theta_sweep", []):
+        where = f" -> {sweep_report_path(out, row['theta'])}" if sweep_reports else ""
         console.print(f"θ {row['theta']:g}: AUC@5/10/20 {' / '.join(f'{v:.1f}' for v in row['auc'].values())} · precision "
-                      f"{row['precision']:.1f} · {row['matches_per_pair']:.1f} matches per pair")
+                      f"{row['precision']:.1f} · {row['matches_per_pair']:.1f} matches per pair{where}")
+
+
+def sweep_report_path(out: Path, theta: float) -> Path:
+    """Where --sweep-reports writes θ's report: beside --out, e.g. pose.json -> pose.theta0.15.json."""
+    return out.with_name(f"{out.stem}.theta{theta:g}.json")

@@ -277,11 +277,30 @@ def test_pose_theta_sweep_equals_runs_at_each_theta(scene, tmp_path):
     sweep = report["theta_sweep"]
     assert report["predictions_reused"] and [row["theta"] for row in sweep] == thetas
     assert report["summary"]["matches_per_pair"] > sweep[0]["matches_per_pair"] > sweep[1]["matches_per_pair"] > 0
+    code, out = _run(args + ["--match-threshold", "0", "--out", str(tmp_path / "t0r.json"), "--predictions", str(stored),
+                             "--thetas", ",".join(map(str, thetas)), "--sweep-reports"])
+    assert code == 0, out
     for row in sweep:
         out_json = tmp_path / f"t{row['theta']}.json"
         code, out = _run(args + ["--match-threshold", str(row["theta"]), "--out", str(out_json)])
         assert code == 0, out
-        assert json.loads(out_json.read_text())["summary"] == {k: v for k, v in row.items() if k != "theta"}
+        run = json.loads(out_json.read_text())
+        assert run["summary"] == {k: v for k, v in row.items() if k != "theta"}
+        # --sweep-reports: the whole report of that θ, per pair, as the run's (what eval compare reads)
+        swept = json.loads((tmp_path / f"t0r.theta{row['theta']:g}.json").read_text())
+        assert swept["per_pair"] == run["per_pair"] and swept["summary"] == run["summary"]
+        assert swept["matcher_info"] == run["matcher_info"] and swept["swept_from_threshold"] == 0
+    code, out = _run(["eval", "compare", str(tmp_path / f"t{thetas[0]}.json"), str(tmp_path / f"t0r.theta{thetas[0]:g}.json")])
+    assert code == 0 and "+0.0" in out, out
+    code, out = _run(args + ["--out", str(tmp_path / "e.json"), "--sweep-reports"])
+    assert code == 1 and "give --thetas too" in out, out
+    code, out = _run(args + ["--match-threshold", "0", "--out", str(tmp_path / "t0r.json"), "--predictions", str(stored),
+                             "--thetas", str(thetas[0]), "--sweep-reports", "--overwrite"])
+    assert code == 0, out   # --overwrite replaces the sweep's reports too
+    (tmp_path / "t0r.json").unlink()
+    code, out = _run(args + ["--match-threshold", "0", "--out", str(tmp_path / "t0r.json"), "--predictions", str(stored),
+                             "--thetas", str(thetas[0]), "--sweep-reports"])
+    assert code == 1 and "exists" in out and not (tmp_path / "t0r.json").exists(), out
     for extra, msg in [(["--match-threshold", "0.3", "--thetas", "0.2"], "a lower one needs a run at it (--match-threshold)"),
                        (["--thetas", "0.3,x"], "joined by commas")]:
         code, out = _run(args + extra + ["--out", str(tmp_path / "e.json")])

@@ -414,10 +414,10 @@ def score_pose(predictions, threshold_px: float = 1.0, confidence: float = 0.999
 
 def pose_theta_sweep(predictions, thetas, threshold_px: float = 1.0, confidence: float = 0.99999,
                      method: str = "ransac", seeds: int = 1) -> list[dict]:
-    """[{"theta", **summarize_pose}] of the stored matches at each θ of `thetas` (each ≥ the run's:
-    sam.eval.metrics.check_sweep_thetas): what a run at each θ would give, without matching again."""
-    return [{"theta": float(t), **summarize_pose(score_pose(predictions, threshold_px, confidence, method, seeds,
-                                                            min_score=t)[0])} for t in thetas]
+    """[{"theta", "per_pair"}] of the stored matches at each θ of `thetas` (each ≥ the run's:
+    sam.eval.metrics.check_sweep_thetas): the per-pair records a run at each θ would give, without matching again."""
+    return [{"theta": float(t), "per_pair": score_pose(predictions, threshold_px, confidence, method, seeds,
+                                                      min_score=t)[0]} for t in thetas]
 
 
 def evaluate_pose(samples, matcher, extractor, threshold_px: float = 1.0, confidence: float = 0.99999,
@@ -427,7 +427,7 @@ def evaluate_pose(samples, matcher, extractor, threshold_px: float = 1.0, confid
     `predictions` file of the same run (its root `attrs`) is scored again without reading a sample or running the
     matcher; one of another run is refused. With `thetas` (SAM or LightGlue; each ≥ the run's threshold), the
     stored matches are also scored at each θ (`pose_theta_sweep`). -> (per-pair records, seconds per stage, the
-    sweep's summaries)."""
+    sweep's [{"theta", "per_pair"}])."""
     import contextlib
     import tempfile
 
@@ -454,6 +454,22 @@ def pose_report(per_pair: list[dict], skipped: list, timings: dict, settings: di
     """The JSON report: settings (matcher, features, image size, RANSAC method / threshold / confidence),
     the summary, the θ sweep's summaries (when there is one), skipped pairs, and one record per pair."""
     sizes = sorted({tuple(p[k]) for p in per_pair for k in ("image_size0", "image_size1") if k in p})
+    rows = [{"theta": row["theta"], **summarize_pose(row["per_pair"])} for row in sweep]
     return {"task": "pose", **settings, "image_sizes": [list(s) for s in sizes], "summary": summarize_pose(per_pair),
-            **({"theta_sweep": list(sweep)} if sweep else {}), "skipped": [list(s) for s in skipped],
+            **({"theta_sweep": rows} if rows else {}), "skipped": [list(s) for s in skipped],
             "timings_s": {k: round(v, 3) for k, v in timings.items()}, "per_pair": per_pair}
+
+
+def sweep_reports(report: dict, sweep) -> list[dict]:
+    """One whole report per θ of the sweep (`pose_theta_sweep`), as a run at that θ would write it but for its
+    timings, and saying where it was swept from: what `samcli eval compare` reads, without matching at each θ."""
+    out = []
+    for row in sweep:
+        settings = {k: v for k, v in report.items()
+                    if k not in ("task", "image_sizes", "summary", "theta_sweep", "skipped", "timings_s", "per_pair")}
+        info = dict(settings["matcher_info"])
+        info["match_threshold" if "match_threshold" in info else "filter_threshold"] = row["theta"]
+        settings.update(matcher_info=info, swept_from_threshold=check_sweep_thetas(
+            {**report["matcher_info"], "name": report["matcher"]}, [row["theta"]]))
+        out.append(pose_report(row["per_pair"], report["skipped"], {}, settings))
+    return out
