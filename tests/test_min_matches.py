@@ -1,11 +1,11 @@
-"""tools/min_matches_pose.py: θ with a floor on the match count, on stored matches and their scores."""
+"""tools/min_matches.py: θ with a floor on the match count, on stored matches and their scores."""
 import sys
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
-from min_matches_pose import keep_at_least  # noqa: E402
+from min_matches import keep_at_least  # noqa: E402
 
 
 def test_floor_on_the_match_count():
