@@ -2,9 +2,10 @@
 
 Textured planes (ground, walls, two boxes, and a wall behind the cameras) are rendered by plane-induced
 homographies (cv2.warpPerspective, 2x supersampled) with a per-pixel z-buffer, so depth maps and poses are
-exact. Layout "room" makes it look like an indoor room rather than a photo collage: painted walls with only a
-gentle shading, a low-contrast floor, and the photos only on the boxes (furniture) and on three posters hung on
-the walls; the cameras are the same as the textured layout's of the same seed. Views go round the scene from high to low overlap with view 0; the last view looks away (no overlap).
+exact. Views go round the scene from high to low overlap with view 0; the last view looks away (no overlap).
+Layout "room" makes it an indoor room rather than a photo collage: painted walls with only a gentle shading, a
+low-contrast floor, and the photos only on the boxes (furniture) and on three posters hung on the walls; the
+cameras are those of the textured layout of the same seed.
 With `photometric` ("moderate" | "hard", the capture presets of `sam.data.capture`) every view is also degraded
 as a camera would (exposure, tone curve, defocus, motion blur, noise) and written as JPEG at a drawn quality: the
 geometry stays exact, the pixels look like capture rather than like a render.
@@ -205,6 +206,11 @@ def _box(center, size, textures, rng, name) -> list[Plane]:
     return planes
 
 
+def check_layout(layout: str) -> None:
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown layout {layout!r}: {' | '.join(LAYOUTS)}")
+
+
 def painted(texture: np.ndarray) -> np.ndarray:
     """A painted surface of the photo's mean grey: only its lightest shading (a blur over an eighth of its side)
     at a tenth of the contrast, so a wall lit unevenly but with nothing to detect on it."""
@@ -243,8 +249,7 @@ def build_planes(textures: list[np.ndarray], rng: np.random.Generator, layout: s
                  poster_rng: np.random.Generator | None = None) -> list[Plane]:
     """Ground, back and left walls, two boxes, and a wall behind the cameras (for the no-overlap view).
     layout "room": the walls painted, the ground low-contrast, and three posters (drawn by `poster_rng`) on the walls."""
-    if layout not in LAYOUTS:
-        raise ValueError(f"unknown layout {layout!r}: {' | '.join(LAYOUTS)}")
+    check_layout(layout)
     t = textures
     room = layout == "room"
     ground, back, left, away = (low_contrast(t[0]), painted(t[1]), painted(t[2]), painted(t[5])) if room \
@@ -401,8 +406,7 @@ def make_scene(out, views: int = 6, seed: int = 0, size=(640, 480), name: str = 
     if W < 32 or H < 32:
         raise ValueError(f"image size {W}x{H} is too small (32x32 at least)")
     camera_cfg = capture_config(photometric) if photometric else None  # unknown strengths fail before any work
-    if layout not in LAYOUTS:
-        raise ValueError(f"unknown layout {layout!r}: {' | '.join(LAYOUTS)}")
+    check_layout(layout)  # before any work, as the strength
     rng = np.random.default_rng(seed)
     # the degradations draw from their own stream, so a scene's geometry and textures do not depend on them
     photo_rng = np.random.default_rng([seed, 1])
