@@ -338,6 +338,12 @@ def test_theta_sweep_equals_runs_at_each_theta(hard_set, tmp_path):
         assert r.exit_code == 0, r.output
         ran = json.loads(out.read_text())["summary"]
         assert {k: v for k, v in ran.items() if k not in timing} == {k: v for k, v in row.items() if k != "theta"}
+    from sam.eval.image_pairs import read_image_pair_set, score_image_pairs
+    from sam.eval.metrics import matches_above
+    # score_image_pairs' select: any rule on the stored matches and scores; θ's own rule gives θ's rows
+    files = (read_image_pair_set(hard_set), report["features_h5"], report["predictions"])
+    assert score_image_pairs(*files, select=lambda m, sc: matches_above(m, sc, thetas[0])) == \
+        score_image_pairs(*files, min_score=thetas[0])
     one_line_error(run_eval(hard_set, tmp_path / "low.json", *args, "--threshold", "0.3", "--thetas", "0.2"),
                    "a lower one needs a run at it")
     one_line_error(run_eval(hard_set, tmp_path / "nn.json", "--matcher", "nn-mutual", "--thetas", "0.5"),

@@ -292,6 +292,11 @@ def test_pose_theta_sweep_equals_runs_at_each_theta(scene, tmp_path):
         assert swept["matcher_info"] == run["matcher_info"] and swept["swept_from_threshold"] == 0
     code, out = _run(["eval", "compare", str(tmp_path / f"t{thetas[0]}.json"), str(tmp_path / f"t0r.theta{thetas[0]:g}.json")])
     assert code == 0 and "+0.0" in out, out
+    from sam.eval.metrics import matches_above
+    from sam.eval.pose import score_pose
+    # score_pose's select: any rule on the stored matches and scores; θ's own rule gives θ's records
+    by_rule = score_pose(stored, seeds=2, select=lambda m, sc: matches_above(m, sc, thetas[0]))[0]
+    assert by_rule == score_pose(stored, seeds=2, min_score=thetas[0])[0]
     code, out = _run(args + ["--out", str(tmp_path / "e.json"), "--sweep-reports"])
     assert code == 1 and "give --thetas too" in out, out
     code, out = _run(args + ["--match-threshold", "0", "--out", str(tmp_path / "t0r.json"), "--predictions", str(stored),

@@ -11,7 +11,6 @@ Used in docs/evaluation.md ("Rendered rooms").
 """
 import argparse
 
-import h5py
 import numpy as np
 
 
@@ -26,31 +25,21 @@ def keep_at_least(matches0: np.ndarray, scores0: np.ndarray, theta: float, min_m
     return np.where(keep, matches0, -1)
 
 
-def pose(args) -> dict:
-    from sam.eval.pose import PREDICTION_KEYS, SCORES_KEY, evaluate_pose_pair, summarize_pose
+def pose(args, select) -> dict:
+    from sam.eval.pose import score_pose, summarize_pose
 
-    per_pair = []
-    with h5py.File(args.predictions, "r") as f:
-        for key in sorted(f):
-            g = f[key]
-            d = {k: np.asarray(g[k][()]) for k in PREDICTION_KEYS}
-            m = keep_at_least(d["matches0"], np.asarray(g[SCORES_KEY][()]), args.theta, args.min_matches, args.floor)
-            per_pair.append(evaluate_pose_pair(d["keypoints0"], d["keypoints1"], m, d["K0"], d["K1"], d["T_0to1"],
-                                               1.0, 0.99999, "ransac", args.ransac_seeds))
-    s = summarize_pose(per_pair)
+    s = summarize_pose(score_pose(args.predictions, seeds=args.ransac_seeds, select=select)[0])
     return {"AUC@5/10/20": " / ".join(f"{v:.1f}" for v in s["auc"].values()),
             "matches per pair": f"{s['matches_per_pair']:.1f}", "pairs without an estimate": s["failed_estimates"]}
 
 
-def image_pairs(args) -> dict:
-    import sam.eval.image_pairs as ip
+def image_pairs(args, select) -> dict:
+    from sam.eval.image_pairs import read_image_pair_set, reverse_pair_set, score_image_pairs
 
-    pair_set = ip.read_image_pair_set(args.data)
+    pair_set = read_image_pair_set(args.data)
     if args.reversed:
-        pair_set = ip.reverse_pair_set(pair_set)
-    # score_image_pairs filters the stored matches with matches_above(m0, s0, min_score): the floor rule in its place
-    ip.matches_above = lambda m0, s0, _: keep_at_least(m0, s0, args.theta, args.min_matches, args.floor)
-    _, s = ip.score_image_pairs(pair_set, args.features_h5, args.predictions, min_score=args.theta)
+        pair_set = reverse_pair_set(pair_set)
+    s = score_image_pairs(pair_set, args.features_h5, args.predictions, select=select)[1]
     return {"F1": f"{s['f1']:.1f}", "precision": f"{s['precision']:.1f}", "recall": f"{s['recall']:.1f}",
             "AUC@10 px": f"{s['auc@10px']:.1f}", "matches per pair": f"{s['matches_per_pair']:.1f}"}
 
@@ -67,7 +56,11 @@ def main():
     ap.add_argument("--features-h5", help="image-pairs: its features file")
     ap.add_argument("--reversed", action="store_true", help="image-pairs: a matches file of the exchanged order")
     args = ap.parse_args()
-    out = pose(args) if args.mode == "pose" else image_pairs(args)
+
+    def select(matches0, scores0):
+        return keep_at_least(matches0, scores0, args.theta, args.min_matches, args.floor)
+
+    out = (pose if args.mode == "pose" else image_pairs)(args, select)
     print(f"θ {args.theta:g}, at least {args.min_matches} above {args.floor:g}: "
           + " · ".join(f"{k} {v}" for k, v in out.items()))
 

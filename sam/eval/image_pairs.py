@@ -196,9 +196,11 @@ def predict_image_pairs(pair_set: ImagePairSet, matcher, features_path, matches_
 # ---------------------------------------------------------------- scoring stored files
 def score_image_pairs(pair_set: ImagePairSet, features_path, matches_path, threshold: float = 3.0,
                       ransac: str = RANSAC, ransac_threshold: float = 3.0,
-                      auc_thresholds=AUC_THRESHOLDS, min_score: float | None = None) -> tuple[list[dict], dict]:
+                      auc_thresholds=AUC_THRESHOLDS, min_score: float | None = None,
+                      select=None) -> tuple[list[dict], dict]:
     """(per-pair rows, summary) of the hloc files against the set's homographies; no extractor or matcher runs.
-    `min_score`: only the stored matches scored above it count (`theta_sweep`)."""
+    `min_score`: only the stored matches scored above it count (`theta_sweep`); `select(matches0, scores0) ->
+    matches0`, another rule on the stored matches in its place."""
     per_pair = []
     with hloc.open_h5(features_path) as ff, hloc.open_h5(matches_path) as fm:
         for n0, n1 in pair_set.pairs:
@@ -209,7 +211,7 @@ def score_image_pairs(pair_set: ImagePairSet, features_path, matches_path, thres
                 m0, s0 = hloc.read_matches(fm, n0, n1, len(kp0))
             except KeyError:
                 raise ValueError(f"{matches_path} has no matches for pair {n0} {n1}") from None
-            m0 = matches_above(m0, s0, min_score)
+            m0 = select(m0, s0) if select is not None else matches_above(m0, s0, min_score)
             H = pair_set.homographies[(n0, n1)]
             gt0, _ = homography_ground_truth(kp0, kp1, H, POSITIVE_PX, NEGATIVE_PX)
             stats = evaluate_pair(kp0, kp1, m0, gt0, H, f0["image_size"], threshold, ransac, ransac_threshold)

@@ -385,10 +385,10 @@ def predict_pose(samples, matcher, extractor, predictions, attrs: dict | None = 
 
 
 def score_pose(predictions, threshold_px: float = 1.0, confidence: float = 0.99999, method: str = "ransac",
-               seeds: int = 1, min_score: float | None = None) -> tuple[list[dict], float]:
+               seeds: int = 1, min_score: float | None = None, select=None) -> tuple[list[dict], float]:
     """(per-pair records, RANSAC seconds) of stored predictions: no extractor or matcher runs, so re-scoring with
     another RANSAC setting or more seeds is cheap. `min_score`: only the stored matches scored above it count
-    (`pose_theta_sweep`)."""
+    (`pose_theta_sweep`); `select(matches0, scores0) -> matches0`, another rule on the stored matches in its place."""
     per_pair, t_ransac = [], 0.0
     with hloc.open_h5(predictions) as f:
         for key in sorted(f):
@@ -397,11 +397,12 @@ def score_pose(predictions, threshold_px: float = 1.0, confidence: float = 0.999
             if any(k not in g for k in PREDICTION_KEYS):
                 raise ValueError(f"{predictions}: pair {key} is incomplete")
             d = {k: np.asarray(g[k][()]) for k in PREDICTION_KEYS}
-            if min_score is not None:
+            if min_score is not None or select is not None:
                 if SCORES_KEY not in g:
                     raise ValueError(f"{predictions} holds no match scores (it was written before they were stored): "
                                      "run the matcher again to score other thresholds")
-                d["matches0"] = matches_above(d["matches0"], g[SCORES_KEY][()], min_score)
+                rule = select or (lambda m, sc: matches_above(m, sc, min_score))
+                d["matches0"] = rule(d["matches0"], np.asarray(g[SCORES_KEY][()]))
             t = time.perf_counter()
             rec = evaluate_pose_pair(d["keypoints0"], d["keypoints1"], d["matches0"], d["K0"], d["K1"], d["T_0to1"],
                                      threshold_px, confidence, method, seeds)
