@@ -128,7 +128,7 @@ def pose(
     report = pose_report(per_pair, skipped, timings, settings, sweep_rows)
     save_report(report, out)
     if sweep_reports:
-        for row, swept in zip(sweep_rows, pose_sweep_reports(report, sweep_rows)):
+        for row, swept in zip(sweep_rows, pose_sweep_reports(settings, skipped, sweep_rows)):
             save_report(swept, sweep_report_path(out, row["theta"]))
     if skipped:
         err_console.print(f"[yellow]warning:[/] skipped {len(skipped)} pairs with unreadable images (listed in the report)")

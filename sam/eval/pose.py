@@ -461,16 +461,12 @@ def pose_report(per_pair: list[dict], skipped: list, timings: dict, settings: di
             "timings_s": {k: round(v, 3) for k, v in timings.items()}, "per_pair": per_pair}
 
 
-def sweep_reports(report: dict, sweep) -> list[dict]:
-    """One whole report per θ of the sweep (`pose_theta_sweep`), as a run at that θ would write it but for its
-    timings, and saying where it was swept from: what `samcli eval compare` reads, without matching at each θ."""
-    out = []
-    for row in sweep:
-        settings = {k: v for k, v in report.items()
-                    if k not in ("task", "image_sizes", "summary", "theta_sweep", "skipped", "timings_s", "per_pair")}
-        info = dict(settings["matcher_info"])
-        info["match_threshold" if "match_threshold" in info else "filter_threshold"] = row["theta"]
-        settings.update(matcher_info=info, swept_from_threshold=check_sweep_thetas(
-            {**report["matcher_info"], "name": report["matcher"]}, [row["theta"]]))
-        out.append(pose_report(row["per_pair"], report["skipped"], {}, settings))
-    return out
+def sweep_reports(settings: dict, skipped: list, sweep) -> list[dict]:
+    """One whole report per θ of the sweep (`pose_theta_sweep`) of a run of `settings` (pose_report's), as a run at
+    that θ would write it but for its timings, and saying where it was swept from: what `samcli eval compare` reads,
+    without matching at each θ."""
+    info = settings["matcher_info"]
+    run = check_sweep_thetas({**info, "name": settings["matcher"]}, [row["theta"] for row in sweep])
+    key = "match_threshold" if "match_threshold" in info else "filter_threshold"
+    return [pose_report(row["per_pair"], skipped, {}, {**settings, "matcher_info": {**info, key: row["theta"]},
+                                                       "swept_from_threshold": run}) for row in sweep]
