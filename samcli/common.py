@@ -5,6 +5,7 @@ import functools
 import os
 import signal
 import sys
+from pathlib import Path
 
 import typer
 from rich.console import Console
@@ -106,6 +107,11 @@ def progress_bar(**kwargs):
 
     return _Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                      TimeElapsedColumn(), TimeRemainingColumn(), console=err_console, **kwargs)
+
+
+def sweep_report_path(out: Path, theta: float) -> Path:
+    """Where --sweep-reports writes θ's report: beside --out, e.g. pose.json -> pose.theta0.15.json."""
+    return out.with_name(f"{out.stem}.theta{theta:g}.json")
 
 
 def parse_thetas(text: str) -> tuple[float, ...]:

@@ -9,7 +9,7 @@ import typer
 
 from sam.defaults import DEFAULT_MAX_KEYPOINTS
 
-from .common import RESIZE_HELP, console, parse_thetas, progress_bar, user_errors
+from .common import RESIZE_HELP, console, parse_thetas, progress_bar, sweep_report_path, user_errors
 
 MATCHER_HELP = "sam | lightglue | lightglue-full | nn | nn-mutual | nn-ratio | xfeat-lighterglue"
 
@@ -34,6 +34,8 @@ def image_pairs(
     thetas: Optional[str] = typer.Option(None, "--thetas", help="Also score the stored matches at these higher match "
                                          "thresholds, comma-separated (SAM, LightGlue; each ≥ the run's): what a run at "
                                          "each would give, for choosing θ on validation pairs."),
+    sweep_reports: bool = typer.Option(False, "--sweep-reports", help="With --thetas, also write each θ's whole report "
+                                       "(per-pair rows) as OUT-STEM.thetaθ.json, for `samcli eval compare`."),
     reversed_order: bool = typer.Option(False, "--reversed", help="Match each pair with its images exchanged (the "
                                         "homography inverted): the other image order. Pass the forward run's "
                                         "--features-h5 to reuse its features; the matches get their own file."),
@@ -46,6 +48,7 @@ def image_pairs(
     import torch
 
     from sam.eval.image_pairs import evaluate_image_pairs, read_image_pair_set
+    from sam.eval.image_pairs import sweep_reports as image_pairs_sweep_reports
     from sam.eval.report import load_report, save_report
     from sam.matching import Matcher
 
@@ -62,6 +65,8 @@ def image_pairs(
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
     sweep = parse_thetas(thetas) if thetas else ()
+    if sweep_reports and not sweep:
+        raise ValueError("--sweep-reports writes the reports of --thetas: give --thetas too")
     pair_set = read_image_pair_set(data)  # bad input is refused before a model is loaded
     m = Matcher(weights, max_keypoints, threshold, features, device, matcher=matcher, dtype=dtype)
     features_h5 = features_h5 or out.with_suffix(".features.h5")
@@ -74,17 +79,21 @@ def image_pairs(
                 tasks[stage] = bar.add_task(stage, total=total, info="")
             bar.update(tasks[stage], completed=done)
 
-        report = evaluate_image_pairs(pair_set.root, m, features_h5, predictions, resize, batch_size, match_px,
+        report, sweep_rows = evaluate_image_pairs(pair_set.root, m, features_h5, predictions, resize, batch_size, match_px,
                                       ransac_threshold, progress=progress, thetas=sweep,
                                       reversed_order=reversed_order)
     _notices(report)
     save_report(report, out)
+    if sweep_reports:  # written as --out is
+        for row, swept in zip(sweep_rows, image_pairs_sweep_reports(report, sweep_rows)):
+            save_report(swept, sweep_report_path(out, row["theta"]))
     info = report["matcher_info"]
     order = " (images exchanged)" if reversed_order else ""
     console.print(homography_table(f"Image pairs · {data.name}{order} · {report['summary']['pairs']} pairs · {info['extractor']} "
                                    f"≤{info['max_keypoints']} at {info['resize']} px · MAGSAC++ corner-error AUC, "
                                    f"P / R / F1 at {match_px:g} px (%)", others + [report]))
     for row in report.get("theta_sweep", []):
+        where = f" -> {sweep_report_path(out, row['theta'])}" if sweep_reports else ""
         console.print(f"θ {row['theta']:g}: P {row['precision']:.1f} · R {row['recall']:.1f} · F1 {row['f1']:.1f} · "
-                      f"AUC@10 {row['auc@10px']:.1f} · {row['matches_per_pair']:.1f} matches per pair")
+                      f"AUC@10 {row['auc@10px']:.1f} · {row['matches_per_pair']:.1f} matches per pair{where}")
     console.print(f"report -> {out} ({report['time_s']:.0f} s)")

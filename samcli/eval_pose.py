@@ -6,7 +6,7 @@ from typing import Optional
 
 import typer
 
-from .common import console, err_console, parse_thetas, progress_bar, user_errors
+from .common import console, err_console, parse_thetas, progress_bar, sweep_report_path, user_errors
 
 
 @user_errors
@@ -142,8 +142,3 @@ def pose(
         where = f" -> {sweep_report_path(out, row['theta'])}" if sweep_reports else ""
         console.print(f"θ {row['theta']:g}: AUC@5/10/20 {' / '.join(f'{v:.1f}' for v in row['auc'].values())} · precision "
                       f"{row['precision']:.1f} · {row['matches_per_pair']:.1f} matches per pair{where}")
-
-
-def sweep_report_path(out: Path, theta: float) -> Path:
-    """Where --sweep-reports writes θ's report: beside --out, e.g. pose.json -> pose.theta0.15.json."""
-    return out.with_name(f"{out.stem}.theta{theta:g}.json")

@@ -22,18 +22,19 @@ from sam.eval import image_pairs
 from sam.eval.baselines import EvalMatcher
 from sam.eval.bootstrap import paired_bootstrap
 from sam.matching import Matcher
-from samcli import eval_image_pairs, prepare
+from samcli import eval_compare, eval_image_pairs, prepare
 
 SMALL = ((320, 240),)
 K = 256
 
 
 def cli_app() -> typer.Typer:
-    """`prepare` and `eval image-pairs` as samcli registers them (samcli/main.py: eval_app.command("image-pairs"))."""
+    """`prepare`, `eval image-pairs` and `eval compare` as samcli registers them (samcli/main.py: eval_app.command)."""
     app = typer.Typer()
     app.add_typer(prepare.app, name="prepare")
     ev = typer.Typer()
     ev.command("image-pairs")(eval_image_pairs.image_pairs)
+    ev.command("compare")(eval_compare.compare)
     app.add_typer(ev, name="eval")
     return app
 
@@ -291,7 +292,7 @@ def test_shuffled_matcher_scores_low(exact_set, tmp_path):
         return {"matches0": m0, "matching_scores0": out["matching_scores0"]}
 
     m.peer = EvalMatcher("nn-mutual", shuffled, honest.input_dim, None, {"shuffled": True})
-    rep = image_pairs.evaluate_image_pairs(exact_set, m, tmp_path / "f.h5", tmp_path / "m.h5")
+    rep, _ = image_pairs.evaluate_image_pairs(exact_set, m, tmp_path / "f.h5", tmp_path / "m.h5")
     assert rep["summary"]["f1"] < 10 and rep["summary"]["auc@10px"] < 10
     assert all(p["n_pred"] > 50 for p in rep["per_pair"])
 
@@ -324,7 +325,8 @@ def test_theta_sweep_equals_runs_at_each_theta(hard_set, tmp_path):
     with h5py.File(tmp_path / "t0.matches.h5") as f:  # two θ inside the stored scores, so that both cut
         scores = np.concatenate([g[k]["matching_scores0"][()] for g in f.values() for k in g])
     thetas = [round(float(np.quantile(scores[scores > 0], q)), 3) for q in (0.3, 0.7)]
-    r = run_eval(hard_set, tmp_path / "t0.json", *args, "--threshold", "0", "--thetas", ",".join(map(str, thetas)))
+    r = run_eval(hard_set, tmp_path / "t0.json", *args, "--threshold", "0", "--thetas", ",".join(map(str, thetas)),
+                 "--sweep-reports")
     assert r.exit_code == 0, r.output  # the stored matches, scored again at each θ: nothing matched
     report = json.loads((tmp_path / "t0.json").read_text())
     sweep = report["theta_sweep"]
@@ -336,8 +338,15 @@ def test_theta_sweep_equals_runs_at_each_theta(hard_set, tmp_path):
         out = tmp_path / f"t{row['theta']}.json"
         r = run_eval(hard_set, out, *args, "--threshold", str(row["theta"]))
         assert r.exit_code == 0, r.output
-        ran = json.loads(out.read_text())["summary"]
-        assert {k: v for k, v in ran.items() if k not in timing} == {k: v for k, v in row.items() if k != "theta"}
+        ran = json.loads(out.read_text())
+        assert {k: v for k, v in ran["summary"].items() if k not in timing} == {k: v for k, v in row.items() if k != "theta"}
+        # --sweep-reports: the whole report of that θ, per pair, as the run's (what eval compare reads)
+        swept = json.loads((tmp_path / f"t0.theta{row['theta']:g}.json").read_text())
+        assert swept["per_pair"] == ran["per_pair"] and swept["matcher_info"] == ran["matcher_info"]
+        assert swept["summary"] == {k: v for k, v in row.items() if k != "theta"} and swept["swept_from_threshold"] == 0
+    r = invoke("eval", "compare", tmp_path / f"t{thetas[0]}.json", tmp_path / f"t0.theta{thetas[0]:g}.json")
+    assert r.exit_code == 0 and "+0.0" in r.output, r.output
+    one_line_error(run_eval(hard_set, tmp_path / "t0.json", *args, "--sweep-reports"), "give --thetas too")
     from sam.eval.image_pairs import read_image_pair_set, score_image_pairs
     from sam.eval.metrics import matches_above
     # score_image_pairs' select: any rule on the stored matches and scores; θ's own rule gives θ's rows

@@ -222,18 +222,34 @@ def score_image_pairs(pair_set: ImagePairSet, features_path, matches_path, thres
 
 def theta_sweep(pair_set: ImagePairSet, features_path, matches_path, thetas, threshold: float = 3.0,
                 ransac_threshold: float = 3.0, auc_thresholds=AUC_THRESHOLDS) -> list[dict]:
-    """[{"theta", **summary}] of the stored matches at each θ of `thetas` (each ≥ the run's: `check_sweep_thetas`)."""
-    return [{"theta": float(t), **score_image_pairs(pair_set, features_path, matches_path, threshold, RANSAC,
-                                                    ransac_threshold, auc_thresholds, min_score=t)[1]}
-            for t in thetas]
+    """[{"theta", "per_pair", "summary"}] of the stored matches at each θ of `thetas` (each ≥ the run's:
+    `check_sweep_thetas`): the rows and summary a run at each θ would give, without matching again."""
+    rows = []
+    for t in thetas:
+        per_pair, summary = score_image_pairs(pair_set, features_path, matches_path, threshold, RANSAC,
+                                              ransac_threshold, auc_thresholds, min_score=t)
+        rows.append({"theta": float(t), "per_pair": per_pair, "summary": summary})
+    return rows
+
+
+def sweep_reports(report: dict, sweep) -> list[dict]:
+    """One whole report per θ of `evaluate_image_pairs`' sweep, as a run at that θ would write it but for its
+    timings, and saying where it was swept from: what `samcli eval compare` reads, without matching at each θ."""
+    info = report["matcher_info"]
+    run = check_sweep_thetas(info | {"name": report["matcher"]}, [row["theta"] for row in sweep])
+    key = "match_threshold" if "match_threshold" in info else "filter_threshold"
+    timing = {"time_s", "predict_s", "theta_sweep"}
+    return [{**{k: v for k, v in report.items() if k not in timing}, "matcher_info": {**info, key: row["theta"]},
+             "swept_from_threshold": run, "summary": row["summary"], "per_pair": row["per_pair"]} for row in sweep]
 
 
 def evaluate_image_pairs(data, matcher, features_path, matches_path, resize: int | None = None,
                          batch_size: int | None = None, threshold: float = 3.0, ransac_threshold: float = 3.0,
-                         auc_thresholds=AUC_THRESHOLDS, progress=None, thetas=(), reversed_order: bool = False) -> dict:
-    """`predict_image_pairs` then `score_image_pairs`: the report (see the module docstring); with `thetas`, also
-    `theta_sweep`'s summaries (report["theta_sweep"]); with `reversed_order`, the set's pairs with their images
-    exchanged (reverse_pair_set: the same features file, a matches file of its own)."""
+                         auc_thresholds=AUC_THRESHOLDS, progress=None, thetas=(),
+                         reversed_order: bool = False) -> tuple[dict, list[dict]]:
+    """`predict_image_pairs` then `score_image_pairs`: (the report (see the module docstring), `theta_sweep`'s rows);
+    with `thetas`, the report also holds the sweep's summaries (report["theta_sweep"]); with `reversed_order`, the
+    set's pairs with their images exchanged (reverse_pair_set: the same features file, a matches file of its own)."""
     t0 = time.perf_counter()
     if thetas:
         check_sweep_thetas(describe_matcher(matcher), thetas)  # before anything runs
@@ -258,5 +274,5 @@ def evaluate_image_pairs(data, matcher, features_path, matches_path, resize: int
             "settings": {"threshold_px": threshold, "positive_px": POSITIVE_PX, "negative_px": NEGATIVE_PX,
                          "ransac": RANSAC, "ransac_threshold_px": ransac_threshold,
                          "auc_thresholds_px": list(auc_thresholds), "batch_size": batch_size},
-            "summary": summary, **({"theta_sweep": sweep} if thetas else {}),
-            "time_s": time.perf_counter() - t0, "predict_s": t1 - t0, "per_pair": per_pair}
+            "summary": summary, **({"theta_sweep": [{"theta": r["theta"], **r["summary"]} for r in sweep]} if thetas else {}),
+            "time_s": time.perf_counter() - t0, "predict_s": t1 - t0, "per_pair": per_pair}, sweep
