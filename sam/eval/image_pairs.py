@@ -37,7 +37,7 @@ from ..io import hloc
 from ..io.atomic import atomic_output
 from ..pairs import write_pairs
 from .homography import AUC_THRESHOLDS, evaluate_pair
-from .metrics import check_sweep_thetas, matches_above, summarize
+from .metrics import check_sweep_thetas, matcher_info_at, matches_above, summarize
 
 RANSAC = "magsac++"  # what `samcli match` and the app estimate with (sam.matching.estimate_geometry)
 POSITIVE_PX = HomographyConfig.positive_px
@@ -237,9 +237,8 @@ def sweep_reports(report: dict, sweep) -> list[dict]:
     timings, and saying where it was swept from: what `samcli eval compare` reads, without matching at each θ."""
     info = report["matcher_info"]
     run = check_sweep_thetas(info | {"name": report["matcher"]}, [row["theta"] for row in sweep])
-    key = "match_threshold" if "match_threshold" in info else "filter_threshold"
     timing = {"time_s", "predict_s", "theta_sweep"}
-    return [{**{k: v for k, v in report.items() if k not in timing}, "matcher_info": {**info, key: row["theta"]},
+    return [{**{k: v for k, v in report.items() if k not in timing}, "matcher_info": matcher_info_at(info, row["theta"]),
              "swept_from_threshold": run, "summary": row["summary"], "per_pair": row["per_pair"]} for row in sweep]
 
 

@@ -159,3 +159,9 @@ def check_sweep_thetas(info: dict, thetas, option: str = "--threshold") -> float
         raise ValueError(f"--thetas must lie between the run's threshold ({run:g}) and 1, not {low[0]:g}: a lower one "
                          f"needs a run at it ({option})")
     return float(run)
+
+
+def matcher_info_at(info: dict, theta: float) -> dict:
+    """A report's matcher_info with its threshold (SAM's match_threshold, LightGlue's filter_threshold) set to θ:
+    what a run at θ records, for the reports of a θ sweep."""
+    return {**info, "match_threshold" if "match_threshold" in info else "filter_threshold": theta}

@@ -26,7 +26,7 @@ import numpy as np
 from ..cancel import check_cancelled
 from ..features.base import pair_input
 from ..io import hloc
-from .metrics import approximate_auc, check_sweep_thetas, matches_above, pose_auc
+from .metrics import approximate_auc, check_sweep_thetas, matcher_info_at, matches_above, pose_auc
 
 THRESHOLDS = (5, 10, 20)
 EPIPOLAR_THRESHOLD = 5e-4
@@ -467,6 +467,5 @@ def sweep_reports(settings: dict, skipped: list, sweep) -> list[dict]:
     without matching at each θ."""
     info = settings["matcher_info"]
     run = check_sweep_thetas({**info, "name": settings["matcher"]}, [row["theta"] for row in sweep])
-    key = "match_threshold" if "match_threshold" in info else "filter_threshold"
-    return [pose_report(row["per_pair"], skipped, {}, {**settings, "matcher_info": {**info, key: row["theta"]},
+    return [pose_report(row["per_pair"], skipped, {}, {**settings, "matcher_info": matcher_info_at(info, row["theta"]),
                                                        "swept_from_threshold": run}) for row in sweep]
