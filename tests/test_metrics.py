@@ -6,8 +6,8 @@ from hypothesis import strategies as st
 
 from sam.eval.homography import estimate_homography
 from sam.eval.metrics import pair_match_counts, summarize
-from sam.eval.metrics import (approximate_auc, f1_score, homography_match_counts, mean_matching_accuracy, pose_auc,
-                              reprojection_errors)
+from sam.eval.metrics import (approximate_auc, f1_score, homography_match_correctness, homography_match_counts,
+                              mean_matching_accuracy, pose_auc, reprojection_errors, symmetric_match_errors)
 from sam.geometry import homography_corner_error
 
 
@@ -73,6 +73,17 @@ def test_reprojection_error_is_one_way():
     H = np.diag([2.0, 2.0, 1.0])
     e = reprojection_errors(np.array([[10.0, 10.0]]), np.array([[21.0, 20.0]]), np.array([0]), H)
     assert e == pytest.approx([1.0])  # |H p0 - p1|, not the 0.5 px of the other direction
+
+
+def test_symmetric_match_error_is_the_larger_direction():
+    H = np.diag([2.0, 2.0, 1.0])  # zoom 2x: an error of 1 px in image 1 is 0.5 px in image 0
+    kpts0 = np.array([[10.0, 10.0], [30.0, 30.0], [50.0, 50.0]])
+    kpts1 = np.array([[21.0, 20.0], [60.0, 66.0], [0.0, 0.0]])
+    m0 = np.array([0, -1, 1])  # keypoint 1 unmatched; keypoint 2 matched to kpts1[1]
+    e = symmetric_match_errors(kpts0, kpts1, m0, H)
+    assert e == pytest.approx([1.0, np.hypot(40.0, 34.0)])  # in matches0's order, the larger of the two directions
+    assert homography_match_correctness(kpts0, kpts1, m0, H, threshold=1.5).tolist() == [True, False]
+    assert len(symmetric_match_errors(kpts0, kpts1, np.full(3, -1), H)) == 0
 
 
 def test_precision_recall_leave_out_ignored_keypoints():

@@ -6,16 +6,22 @@ import numpy as np
 from ..geometry import warp_points
 
 
-def homography_match_correctness(kpts0, kpts1, matches0, H_0to1, threshold=3.0) -> np.ndarray:
-    """For each predicted match i -> matches0[i] >= 0: symmetric reprojection error < threshold. -> bool [n_pred]."""
+def symmetric_match_errors(kpts0, kpts1, matches0, H_0to1) -> np.ndarray:
+    """For each predicted match i -> matches0[i] >= 0 (in order of i): max(|H p0 - p1|, |p0 - H^-1 p1|) in pixels.
+    -> [n_pred]."""
     matches0 = np.asarray(matches0)
     idx0 = np.nonzero(matches0 >= 0)[0]
     if len(idx0) == 0:
-        return np.zeros(0, bool)
+        return np.zeros(0)
     p0, p1 = np.asarray(kpts0)[idx0], np.asarray(kpts1)[matches0[idx0]]
     e01 = np.linalg.norm(warp_points(p0, H_0to1) - p1, axis=1)
     e10 = np.linalg.norm(p0 - warp_points(p1, np.linalg.inv(H_0to1)), axis=1)
-    return np.maximum(e01, e10) < threshold
+    return np.maximum(e01, e10)
+
+
+def homography_match_correctness(kpts0, kpts1, matches0, H_0to1, threshold=3.0) -> np.ndarray:
+    """For each predicted match i -> matches0[i] >= 0: symmetric reprojection error < threshold. -> bool [n_pred]."""
+    return symmetric_match_errors(kpts0, kpts1, matches0, H_0to1) < threshold
 
 
 def precision_recall(n_correct: int, n_pred: int, n_gt: int) -> tuple[float, float]:
