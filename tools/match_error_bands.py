@@ -9,10 +9,12 @@ ignore band".
 from __future__ import annotations
 
 import argparse
+import sys
 
 import numpy as np
 
 BANDS = ((0, 1), (1, 2), (2, 3), (3, 4), (4, 5), (5, 8), (8, float("inf")))
+GT_LABELS = {"positive": lambda gt: gt >= 0, "ignored": lambda gt: gt == -2, "unmatched": lambda gt: gt == -1}
 
 
 def error_bands(pair_set, features_path, matches_path, theta: float | None) -> list[dict]:
@@ -39,11 +41,11 @@ def error_bands(pair_set, features_path, matches_path, theta: float | None) -> l
     for lo, hi in BANDS:
         k = (e >= lo) & (e < hi)
         n = int(k.sum())
-        rows.append({"band_px": f"{lo}-{hi:g}" if np.isfinite(hi) else f">{lo}", "matches": n,
-                     "share": 100.0 * n / max(len(e), 1), "median_score": float(np.median(s[k])) if n else float("nan"),
-                     **{name: 100.0 * float(np.mean(sel(g[k]))) if n else float("nan")
-                        for name, sel in (("positive", lambda x: x >= 0), ("ignored", lambda x: x == -2),
-                                          ("unmatched", lambda x: x == -1))}})
+        row = {"band_px": f"{lo}-{hi:g}" if np.isfinite(hi) else f">{lo}", "matches": n,
+               "share": 100.0 * n / max(len(e), 1), "median_score": float(np.median(s[k])) if n else float("nan")}
+        row.update({name: 100.0 * float(np.mean(is_label(g[k]))) if n else float("nan")
+                    for name, is_label in GT_LABELS.items()})
+        rows.append(row)
     return rows
 
 
@@ -56,7 +58,10 @@ def main():
     ap.add_argument("matches", help="matches.h5 of eval image-pairs")
     ap.add_argument("--theta", type=float, default=None, help="count only the stored matches scored above it")
     args = ap.parse_args()
-    rows = error_bands(read_image_pair_set(args.data), args.features, args.matches, args.theta)
+    try:
+        rows = error_bands(read_image_pair_set(args.data), args.features, args.matches, args.theta)
+    except (OSError, ValueError, KeyError) as e:  # a missing or foreign file: one line, no traceback
+        sys.exit(f"error: {e}")
     print(f"{sum(r['matches'] for r in rows)} matches")
     print("| error (px) | share of matches | median score | GT of keypoint 0: positive / ignored / unmatched |")
     print("|---|---|---|---|")
