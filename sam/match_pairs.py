@@ -31,7 +31,7 @@ import torch
 
 from .cancel import check_cancelled
 from .defaults import DEFAULT_MAX_KEYPOINTS
-from .features import Features
+from .features import Features, detection_threshold_attr
 from .features.base import batch_input, require_descriptor_dim
 from .io import hloc
 from .io.atomic import remove_stale_temporaries
@@ -201,6 +201,7 @@ def plan_job(pairs: list, pairs_path, image_dir, features_path, matches_path, ma
             require_descriptor_dim(dim, input_dim, f"{features_path} (e.g. '{n}')", "the model",
                                    ": choose another --features path or delete it")
     feature_attrs = {"sam_extractor": matcher.extractor.name, "sam_max_keypoints": int(matcher.extractor.max_keypoints),
+                     "sam_detection_threshold": detection_threshold_attr(matcher.extractor),
                      "sam_resize": matcher.long_side(resize)}
     match_attrs = {**matcher_attrs(matcher), **feature_attrs}
     hloc.check_provenance(features_path, feature_attrs, "features", foreign_ok=True)
@@ -328,14 +329,15 @@ def match_planned_pairs(plan: JobPlan, matcher, batch_size: int, report: MatchPa
 def match_pairs(pairs_path, image_dir, features_path, matches_path, matcher=None, *, weights=None,
                 max_keypoints: int = DEFAULT_MAX_KEYPOINTS, batch_size: int | None = None, resize: int | None = None,
                 threshold: float | None = None, matcher_name: str = "sam", features: str | None = None,
-                superpoint_weights: str | None = None, device: str = "cpu", progress: Progress | None = None,
+                superpoint_weights: str | None = None, detection_threshold: float | None = None, device: str = "cpu",
+                progress: Progress | None = None,
                 commit_interval: float = 30.0, feature_cache: int = 256, dtype: str | None = None,
                 ray: str | None = None, ray_workers: int | None = None, ray_threads: int = 1) -> MatchPairsReport:
     """Features and matches of every pair in `pairs_path` into hloc h5 files, resuming a previous run.
 
     `matcher` (a sam.matching.Matcher) is built from weights / max_keypoints / threshold / matcher_name (sam, or a
     peer: lightglue, nn-ratio, ...) / features (default: what the matcher was trained on) / superpoint_weights /
-    device / dtype (the network's: auto, or float32 for the reference numerics) when not given. `batch_size` pairs
+    detection_threshold (the learned detectors' score threshold, None: each one's default) / device / dtype (the network's: auto, or float32 for the reference numerics) when not given. `batch_size` pairs
     per model call, by default 1 on a CPU (one pair already keeps the cores busy, batching only adds padding:
     README, Performance) and 8 on CUDA. Raises FileNotFoundError / ValueError (one line) for bad input before
     writing anything.
@@ -358,7 +360,8 @@ def match_pairs(pairs_path, image_dir, features_path, matches_path, matcher=None
     spec = None
     if matcher is None:
         spec = dict(weights=weights, max_keypoints=max_keypoints, threshold=threshold, features=features,
-                    superpoint_weights=superpoint_weights, device=device, dtype=dtype, matcher=matcher_name)
+                    superpoint_weights=superpoint_weights, detection_threshold=detection_threshold, device=device,
+                    dtype=dtype, matcher=matcher_name)
         matcher = Matcher(**spec)
     plan = plan_job(pairs, pairs_path, image_dir, features_path, matches_path, matcher, resize, report)
     report.seconds["check"] = time.perf_counter() - t

@@ -16,6 +16,9 @@ RESIZE_HELP = ("Long side (px) images are extracted at (default: the features' m
                "image to 1024, up or down, as LightGlue's extract() does; XFeat and SuperPoint downscale larger images "
                "to 1024, SIFT to 1600; 0: the original size, downscaled only above 2000 px).")
 
+DETECTION_THRESHOLD_HELP = ("Score threshold of the learned detectors (default: each one's, ALIKED 0.2 as LightGlue's; "
+                            "ALIKED 0: the strongest --max-keypoints, as many in every image).")
+
 console = Console(stderr=False)
 err_console = Console(stderr=True)
 

@@ -9,7 +9,7 @@ import typer
 
 from sam.defaults import DEFAULT_MAX_KEYPOINTS
 
-from .common import RESIZE_HELP, console, parse_thetas, progress_bar, sweep_report_path, user_errors
+from .common import DETECTION_THRESHOLD_HELP, RESIZE_HELP, console, parse_thetas, progress_bar, sweep_report_path, user_errors
 
 MATCHER_HELP = "sam | lightglue | lightglue-full | nn | nn-mutual | nn-ratio | xfeat-lighterglue"
 
@@ -24,6 +24,7 @@ def image_pairs(
     max_keypoints: int = typer.Option(DEFAULT_MAX_KEYPOINTS, "--max-keypoints", min=1, help="Keypoints per image (default: match-pairs' default)."),
     resize: Optional[int] = typer.Option(None, "--resize", min=0, help=RESIZE_HELP),
     threshold: Optional[float] = typer.Option(None, "--threshold", min=0.0, max=1.0, help="Match threshold θ (SAM) or filter threshold (LightGlue)."),
+    detection_threshold: Optional[float] = typer.Option(None, "--detection-threshold", min=0.0, help=DETECTION_THRESHOLD_HELP),
     features_h5: Optional[Path] = typer.Option(None, "--features-h5", help="hloc features.h5, written or reused (default: OUT with .features.h5; "
                                                "matchers of the same features, keypoints and resize may share one)."),
     predictions: Optional[Path] = typer.Option(None, "--predictions", help="hloc matches.h5, written or reused (default: OUT with .matches.h5): "
@@ -68,7 +69,8 @@ def image_pairs(
     if sweep_reports and not sweep:
         raise ValueError("--sweep-reports writes the reports of --thetas: give --thetas too")
     pair_set = read_image_pair_set(data)  # bad input is refused before a model is loaded
-    m = Matcher(weights, max_keypoints, threshold, features, device, matcher=matcher, dtype=dtype)
+    m = Matcher(weights, max_keypoints, threshold, features, device, matcher=matcher, dtype=dtype,
+                detection_threshold=detection_threshold)
     features_h5 = features_h5 or out.with_suffix(".features.h5")
     predictions = predictions or out.with_suffix(".matches.h5")
     with progress_bar() as bar:

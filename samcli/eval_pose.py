@@ -6,7 +6,7 @@ from typing import Optional
 
 import typer
 
-from .common import console, err_console, parse_thetas, progress_bar, sweep_report_path, user_errors
+from .common import DETECTION_THRESHOLD_HELP, console, err_console, parse_thetas, progress_bar, sweep_report_path, user_errors
 
 
 @user_errors
@@ -20,6 +20,7 @@ def pose(
     weights: Optional[Path] = typer.Option(None, "--weights", help="SAM weights (default: the shipped ones)."),
     features: Optional[str] = typer.Option(None, "--features", help="rootsift | sift | aliked | xfeat | superpoint (default: the matcher's own, else rootsift)."),
     superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights"),
+    detection_threshold: Optional[float] = typer.Option(None, "--detection-threshold", min=0.0, help=DETECTION_THRESHOLD_HELP),
     max_keypoints: Optional[int] = typer.Option(None, "--max-keypoints", min=1, help="Keypoints per image (default: 1024; "
                                                 "with --as-matched, match-pairs' default)."),
     resize: Optional[int] = typer.Option(None, "--resize", min=0, help="Long side of the images in pixels (0: original "
@@ -56,7 +57,7 @@ def pose(
     from sam.eval.pose import sweep_reports as pose_sweep_reports
     from sam.eval.report import save_report
     from sam.defaults import DEFAULT_MAX_KEYPOINTS
-    from sam.features import build_extractor
+    from sam.features import build_extractor, detection_threshold_attr
     from sam.features.base import require_descriptor_dim
 
     if (pairs is None) == (megadepth_index is None):
@@ -85,7 +86,7 @@ def pose(
     feats = features or m.features or "rootsift"
     # as matched, keypoints come back in the pixels of the image as read, so K needs no scaling
     extractor = build_extractor(feats, max_keypoints, str(superpoint_weights) if superpoint_weights else None,
-                                as_matched=as_matched)
+                                detection_threshold, as_matched=as_matched)
     require_descriptor_dim(extractor.descriptor_dim, m.input_dim, feats, f"matcher '{m.name}'")
     extraction = "as-matched" if as_matched else "long-side"
     skipped: list = []
@@ -106,7 +107,8 @@ def pose(
         samples = reverse_samples(samples)
     attrs = {"sam_predictions": "sam-pose-predictions", "sam_matcher": matcher, "sam_pair_order": pair_order,
              "sam_matcher_info": json.dumps(m.info, sort_keys=True, default=str), "sam_features": feats,
-             "sam_max_keypoints": max_keypoints, "sam_long_side": long_side or 0, "sam_extraction": extraction, "sam_max_pairs": max_pairs or 0,
+             "sam_max_keypoints": max_keypoints, "sam_detection_threshold": detection_threshold_attr(extractor),
+             "sam_long_side": long_side or 0, "sam_extraction": extraction, "sam_max_pairs": max_pairs or 0,
              "sam_source": json.dumps(source, sort_keys=True)}
     reuse = predictions is not None and predictions.exists()  # scored again: no image is read, no matcher runs
     with progress_bar() as bar:
@@ -120,6 +122,7 @@ def pose(
         if not per_pair:  # inside the bar, so that it disappears and the error is the only line
             raise ValueError(f"no pair could be evaluated ({len(skipped)} skipped: {skipped[0][2] if skipped else 'none'})")
     settings = {"matcher": matcher, "matcher_info": m.info, "features": feats, "max_keypoints": max_keypoints,
+                "detection_threshold": detection_threshold_attr(extractor),
                 "image_long_side": long_side, "extraction": extraction, "pair_order": pair_order, "ransac": {"method": ransac, "threshold_px": ransac_threshold,
                                                          "confidence": confidence, "normalised_by": "mean focal",
                                                          "seeds": ransac_seeds},

@@ -8,7 +8,7 @@ import typer
 
 from sam.defaults import DEFAULT_MAX_KEYPOINTS, DRAWN_MATCHES
 
-from .common import RESIZE_HELP, console, err_console, user_errors
+from .common import DETECTION_THRESHOLD_HELP, RESIZE_HELP, console, err_console, user_errors
 
 RUNTIME_HELP = ("SAM's runtime: torch (default) | onnx (the exported graph on onnxruntime, fp32; exported once into "
                 "~/.cache/sam/onnx; needs pip install 'sam-matcher[onnx]').")
@@ -51,7 +51,7 @@ def match(
     superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights"),
     matcher_name: str = typer.Option("sam", "--matcher", help="sam | lightglue | lightglue-full | xfeat-lighterglue | nn | nn-mutual | nn-ratio"),
     features: Optional[str] = typer.Option(None, "--features", help="rootsift | sift | aliked | xfeat | superpoint (default: what the matcher was trained on)."),
-    detection_threshold: Optional[float] = typer.Option(None, "--detection-threshold", min=0.0, help="Score threshold of the learned detectors."),
+    detection_threshold: Optional[float] = typer.Option(None, "--detection-threshold", min=0.0, help=DETECTION_THRESHOLD_HELP),
     dtype: Optional[str] = typer.Option(None, "--dtype", help="SAM's network dtype: auto (default) | float32 (the reference) | bfloat16."),
     runtime: str = typer.Option("torch", "--runtime", help=RUNTIME_HELP),
 ):

@@ -8,7 +8,7 @@ import typer
 
 from sam.defaults import DEFAULT_MAX_KEYPOINTS
 
-from .common import RESIZE_HELP, console, err_console, progress_bar, user_errors
+from .common import DETECTION_THRESHOLD_HELP, RESIZE_HELP, console, err_console, progress_bar, user_errors
 from .match import RUNTIME_HELP, prepare_runtime
 from .reconstruct import RAY_HELP, RAY_THREADS_HELP, RAY_WORKERS_HELP
 
@@ -26,6 +26,7 @@ def match_pairs(
     resize: Optional[int] = typer.Option(None, "--resize", min=0, help=RESIZE_HELP),
     threshold: Optional[float] = typer.Option(None, "--threshold", min=0.0, max=1.0, help="Match threshold θ."),
     superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights", help="superpoint_v1.pth, for SuperPoint models."),
+    detection_threshold: Optional[float] = typer.Option(None, "--detection-threshold", min=0.0, help=DETECTION_THRESHOLD_HELP),
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
     dtype: Optional[str] = typer.Option(None, "--dtype", help="SAM's network dtype: auto (default: bf16 where the CPU has AMX/AVX512-BF16) | float32 (the reference)."),
     runtime: str = typer.Option("torch", "--runtime", help=RUNTIME_HELP),
@@ -48,7 +49,7 @@ def match_pairs(
 
         prepare_runtime(runtime, weights)
         built = Matcher(weights, max_keypoints, threshold, superpoint_weights=str(superpoint_weights) if superpoint_weights else None,
-                        device=device, dtype=dtype, runtime=runtime)
+                        device=device, dtype=dtype, runtime=runtime, detection_threshold=detection_threshold)
     with progress_bar(transient=False) as bar:
         tasks = {}
 
@@ -59,7 +60,8 @@ def match_pairs(
 
         report = run(pairs, image_dir, features, matches, built, weights=weights, max_keypoints=max_keypoints,
                      batch_size=batch_size, resize=resize, threshold=threshold,
-                     superpoint_weights=str(superpoint_weights) if superpoint_weights else None, device=device,
+                     superpoint_weights=str(superpoint_weights) if superpoint_weights else None,
+                     detection_threshold=detection_threshold, device=device,
                      progress=progress, dtype=dtype, ray=ray, ray_workers=ray_workers, ray_threads=ray_threads)
     for notice in report.notices:
         err_console.print(f"[yellow]notice:[/] {notice}")

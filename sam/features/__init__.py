@@ -18,8 +18,24 @@ def build_extractor(name: str = "rootsift", max_keypoints: int = 512, superpoint
     return AsMatched(ex) if as_matched else ex
 
 
+def detection_threshold_attr(extractor) -> str:
+    """The detection threshold an extractor runs at, as the h5 files record it: "default" at its class's default
+    (what every file written before the attribute existed holds), else the value; SIFT has none ("default")."""
+    import inspect
+
+    extractor = getattr(extractor, "inner", extractor)  # AsMatched
+    key = "keypoint_threshold" if hasattr(extractor, "keypoint_threshold") else "detection_threshold"
+    value = getattr(extractor, key, None)
+    param = inspect.signature(type(extractor).__init__).parameters.get(key)
+    if value is None or param is None or float(value) == float(param.default):
+        return "default"
+    return f"{float(value):g}"
+
+
 def _extractor(name, max_keypoints, superpoint_weights, detection_threshold) -> Extractor:
     if name in ("rootsift", "sift"):
+        if detection_threshold is not None:
+            raise ValueError(f"--detection-threshold is for the learned detectors (aliked, xfeat, superpoint), not {name}")
         return SIFT(max_keypoints=max_keypoints, root=(name == "rootsift"))
     thr = {} if detection_threshold is None else {"detection_threshold": float(detection_threshold)}
     if name == "aliked":
@@ -39,4 +55,4 @@ def _extractor(name, max_keypoints, superpoint_weights, detection_threshold) -> 
     raise ValueError(f"unknown features '{name}': choose one of {', '.join(FEATURE_NAMES)}")
 
 
-__all__ = ["AsMatched", "Extractor", "Features", "SIFT", "build_extractor", "extract_at_long_side", "to_gray", "FEATURE_NAMES", "DESCRIPTOR_DIMS"]
+__all__ = ["AsMatched", "Extractor", "Features", "SIFT", "build_extractor", "detection_threshold_attr", "extract_at_long_side", "to_gray", "FEATURE_NAMES", "DESCRIPTOR_DIMS"]

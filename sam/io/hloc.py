@@ -116,7 +116,7 @@ def root_attrs(path) -> dict:
 
 
 # Attributes added after files were written: a file without one holds what it then always was.
-ATTRIBUTE_DEFAULTS = {"sam_pair_order": "forward"}
+ATTRIBUTE_DEFAULTS = {"sam_pair_order": "forward", "sam_detection_threshold": "default"}
 
 
 def check_provenance(path, wanted: dict, what: str = "predictions", foreign_ok: bool = False) -> None:
@@ -124,7 +124,11 @@ def check_provenance(path, wanted: dict, what: str = "predictions", foreign_ok: 
     key differs (but for ATTRIBUTE_DEFAULTS), except with `foreign_ok` (files without our attributes, e.g. written by
     hloc, are accepted): an evaluation's predictions are reused only by the run that made them, match-pairs extends
     hloc's own files."""
-    have = {**ATTRIBUTE_DEFAULTS, **root_attrs(path)}
+    if not Path(path).exists():
+        return
+    own = root_attrs(path)
+    # the defaults are of our own files from before an attribute existed, not of foreign ones
+    have = {**ATTRIBUTE_DEFAULTS, **own} if any(k.startswith("sam_") for k in own) else own
     diff = [k for k in wanted if (k in have or not foreign_ok) and str(have.get(k)) != str(wanted[k])]
     if diff:
         theirs = ", ".join(f"{k.removeprefix('sam_')}={have.get(k, '(none)')}" for k in diff)
