@@ -64,6 +64,28 @@ def test_compare_gives_the_eval_f1_and_a_paired_interval(tmp_path):
     assert "(60 pairs, 300 draws)" in _run(a, b, "--draws", 300).stdout
 
 
+def test_compare_gives_the_eval_corner_auc_and_its_interval(tmp_path):
+    """Beside F1, the corner-error AUC@10 px as the evaluation's summary has it (failed estimates, null, count as
+    never within 10 px), and a paired interval that holds a matcher whose homographies are all better."""
+    rng = np.random.default_rng(4)
+    base = [dict(p, corner_error=None if i % 7 == 0 else float(rng.uniform(0, 20))) for i, p in enumerate(_pairs(rng))]
+    better = [dict(p, corner_error=0.5 * p["corner_error"] if p["corner_error"] is not None else None) for p in base]
+    a, b = _report(tmp_path / "a.json", base), _report(tmp_path / "b.json", better)
+    lib = paired_bootstrap(str(a), [str(b), str(a)])
+    assert lib["base"]["auc10"] == pytest.approx(summarize(base)["auc@10px"])
+    o, same = lib["others"]
+    assert o["auc10_diff"] == pytest.approx(summarize(better)["auc@10px"] - summarize(base)["auc@10px"])
+    assert 0 < o["auc10_low"] <= o["auc10_diff"] <= o["auc10_high"] and o["diff"] == 0.0
+    assert same["auc10_low"] == same["auc10_high"] == 0.0
+    lines = _run(a, b).stdout.strip().splitlines()
+    assert f"AUC@10 px {summarize(base)['auc@10px']:.1f}" in lines[0]
+    assert f"{o['auc10_diff']:+.1f} AUC@10 px [{o['auc10_low']:+.1f}, {o['auc10_high']:+.1f}]" in lines[1]
+    # rows without the field (no homography was estimated): F1 only
+    bare = [{k: v for k, v in p.items() if k != "corner_error"} for p in base]
+    c = _report(tmp_path / "c.json", bare)
+    assert "AUC" not in _run(c, c).stdout
+
+
 def test_compare_refuses_other_pairs_and_bad_files(tmp_path):
     rng = np.random.default_rng(1)
     a = _report(tmp_path / "a.json", _pairs(rng))

@@ -2,8 +2,8 @@
 
 The pairs are resampled with replacement, the same draw for every report, and the metric is computed as the
 evaluation computes it, so a difference's interval holds what the choice of pairs does to it:
-- homography reports (`eval homography`, `eval image-pairs`): F1 of the mean precision and mean recall over pairs
-  (sam.eval.metrics.summarize);
+- homography reports (`eval homography`, `eval image-pairs`): F1 of the mean precision and mean recall over pairs,
+  and the corner-error AUC at 10 px (sam.eval.metrics.summarize);
 - pose reports (`eval pose`): the exact AUC at 5 / 10 / 20° of the pose error (sam.eval.metrics.pose_auc), the mean
   over RANSAC seeds for a report scored with several (`--ransac-seeds`): a pair's seeds are drawn with it.
 Reports joined by commas are pooled: their pairs count as one set, as if one pair file held them all. A pair that
@@ -19,6 +19,8 @@ from .pose import THRESHOLDS as POSE_THRESHOLDS
 from .pose import seed_errors, seed_mean_auc
 from .report import load_report
 
+HOMOGRAPHY_AUC_PX = 10  # the corner-error AUC compare reports beside F1 (the issue tables' column)
+
 
 def _homography_rows(path: str, doc: dict) -> tuple[list, list, list]:
     kind = doc.get("kind", "homography")  # reports from before "kind" was written are homography reports
@@ -26,11 +28,19 @@ def _homography_rows(path: str, doc: dict) -> tuple[list, list, list]:
     if kind != "homography" or not isinstance(rows, list) or "data" not in doc:
         raise ValueError(f"{path} is not an eval homography report" + (f" (kind: {kind})" if kind != "homography" else ""))
     try:
-        values = [pair_precision_recall(p) for p in rows]
+        values = [(*pair_precision_recall(p), _corner_error(p)) for p in rows]
         names = [tuple(p["pair"].split(" ")) for p in rows]
     except (KeyError, TypeError, AttributeError) as e:
         raise ValueError(f"{path} is not an eval homography report: a pair without {e}") from None
     return values, [doc["data"]] * len(rows), names
+
+
+def _corner_error(row: dict) -> float:
+    """A pair's homography corner error as summarize counts it: a failed estimate (null) never within a threshold,
+    a row without the field (NaN) left out."""
+    if "corner_error" not in row:
+        return float("nan")
+    return float("inf") if row["corner_error"] is None else float(row["corner_error"])
 
 
 def _pose_rows(path: str, doc: dict) -> tuple[list, list, list]:
@@ -76,6 +86,14 @@ def f1_of_means(pr: np.ndarray) -> np.ndarray:
     """F1 (percent) of mean precision and mean recall over the second-to-last axis: [..., n, 2] -> [...]."""
     means = pr.mean(-2).reshape(-1, 2)
     return np.array([100 * f1_score(p, r) for p, r in means]).reshape(pr.shape[:-2])
+
+
+def homography_metrics(rows: np.ndarray) -> np.ndarray:
+    """[F1, corner-error AUC@10 px] (percent) of homography rows [n, 3] (precision, recall, corner error) as
+    summarize computes them; the AUC is NaN where no row has a corner error."""
+    errors = rows[:, 2][~np.isnan(rows[:, 2])]
+    auc = 100 * pose_auc(errors, (HOMOGRAPHY_AUC_PX,))[0] if len(errors) else float("nan")
+    return np.array([f1_of_means(rows[:, :2]), auc])
 
 
 def pose_aucs(errors: np.ndarray) -> np.ndarray:
@@ -131,15 +149,19 @@ def _bootstrap(base: str, others: list[str], kind: str, metric, draws: int, seed
 
 def paired_bootstrap(base: str, others: list[str], draws: int = 4000, seed: int = 0) -> dict:
     """BASE's F1 and its bootstrap standard deviation, and each OTHER's F1 difference to BASE with its 95 %
-    percentile interval over `draws` paired resamplings of the pairs (seed `seed`). Each name is a homography report
+    percentile interval (and the same of the corner-error AUC@10 px, "auc10...": F1 moves with how many keypoints
+    there are, the homography's accuracy does not) over `draws` paired resamplings of the pairs (seed `seed`). Each name is a homography report
     or reports joined by commas. ValueError when an OTHER is not scored on BASE's pairs (same files, same order).
 
-    {"base": {"name", "f1", "sd", "pairs", "rows", "draws"}, "others": [{"name", "f1", "diff", "low", "high"}, ...]}"""
-    b, rows = _bootstrap(base, others, "homography", f1_of_means, draws, seed)
-    return {"base": {"name": b["name"], "f1": float(b["value"]), "sd": float(b["sd"]), "pairs": b["pairs"],
-                     "rows": b["rows"], "draws": draws},
-            "others": [{"name": r["name"], "f1": float(r["value"]), "diff": float(r["diff"]), "low": float(r["low"]),
-                        "high": float(r["high"])} for r in rows]}
+    {"base": {"name", "f1", "sd", "pairs", "rows", "draws", "auc10", "auc10_sd"},
+     "others": [{"name", "f1", "diff", "low", "high", "auc10", "auc10_diff", "auc10_low", "auc10_high"}, ...]}"""
+    b, rows = _bootstrap(base, others, "homography", homography_metrics, draws, seed)
+    return {"base": {"name": b["name"], "f1": float(b["value"][0]), "sd": float(b["sd"][0]), "pairs": b["pairs"],
+                     "rows": b["rows"], "draws": draws, "auc10": float(b["value"][1]), "auc10_sd": float(b["sd"][1])},
+            "others": [{"name": r["name"], "f1": float(r["value"][0]), "diff": float(r["diff"][0]),
+                        "low": float(r["low"][0]), "high": float(r["high"][0]), "auc10": float(r["value"][1]),
+                        "auc10_diff": float(r["diff"][1]), "auc10_low": float(r["low"][1]),
+                        "auc10_high": float(r["high"][1])} for r in rows]}
 
 
 def paired_pose_bootstrap(base: str, others: list[str], draws: int = 4000, seed: int = 0) -> dict:
