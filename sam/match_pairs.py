@@ -330,16 +330,17 @@ def match_pairs(pairs_path, image_dir, features_path, matches_path, matcher=None
                 max_keypoints: int = DEFAULT_MAX_KEYPOINTS, batch_size: int | None = None, resize: int | None = None,
                 threshold: float | None = None, matcher_name: str = "sam", features: str | None = None,
                 superpoint_weights: str | None = None, detection_threshold: float | None = None, device: str = "cpu",
-                progress: Progress | None = None,
-                commit_interval: float = 30.0, feature_cache: int = 256, dtype: str | None = None,
+                progress: Progress | None = None, commit_interval: float = 30.0, feature_cache: int = 256,
+                dtype: str | None = None,
                 ray: str | None = None, ray_workers: int | None = None, ray_threads: int = 1) -> MatchPairsReport:
     """Features and matches of every pair in `pairs_path` into hloc h5 files, resuming a previous run.
 
     `matcher` (a sam.matching.Matcher) is built from weights / max_keypoints / threshold / matcher_name (sam, or a
     peer: lightglue, nn-ratio, ...) / features (default: what the matcher was trained on) / superpoint_weights /
-    detection_threshold (the learned detectors' score threshold, None: each one's default) / device / dtype (the network's: auto, or float32 for the reference numerics) when not given. `batch_size` pairs
-    per model call, by default 1 on a CPU (one pair already keeps the cores busy, batching only adds padding:
-    README, Performance) and 8 on CUDA. Raises FileNotFoundError / ValueError (one line) for bad input before
+    detection_threshold (the learned detectors' score threshold, None: each one's default) / device / dtype (the
+    network's: auto, or float32 for the reference numerics) when not given. `batch_size` pairs per model call, by
+    default 1 on a CPU (one pair already keeps the cores busy, batching only adds padding: README, Performance) and
+    8 on CUDA. Raises FileNotFoundError / ValueError (one line) for bad input before
     writing anything.
 
     `ray` (local | auto | a cluster address; sam.distributed): extraction and matching run as Ray tasks,

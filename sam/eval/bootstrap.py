@@ -149,9 +149,10 @@ def _bootstrap(base: str, others: list[str], kind: str, metric, draws: int, seed
 
 def paired_bootstrap(base: str, others: list[str], draws: int = 4000, seed: int = 0) -> dict:
     """BASE's F1 and its bootstrap standard deviation, and each OTHER's F1 difference to BASE with its 95 %
-    percentile interval (and the same of the corner-error AUC@10 px, "auc10...": F1 moves with how many keypoints
-    there are, the homography's accuracy does not) over `draws` paired resamplings of the pairs (seed `seed`). Each name is a homography report
-    or reports joined by commas. ValueError when an OTHER is not scored on BASE's pairs (same files, same order).
+    percentile interval over `draws` paired resamplings of the pairs (seed `seed`); the same of the corner-error
+    AUC@10 px ("auc10..."), since F1 moves with how many keypoints there are and the homography's accuracy does not.
+    Each name is a homography report or reports joined by commas. ValueError when an OTHER is not scored on BASE's
+    pairs (same files, same order).
 
     {"base": {"name", "f1", "sd", "pairs", "rows", "draws", "auc10", "auc10_sd"},
      "others": [{"name", "f1", "diff", "low", "high", "auc10", "auc10_diff", "auc10_low", "auc10_high"}, ...]}"""

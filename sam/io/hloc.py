@@ -123,7 +123,7 @@ def check_provenance(path, wanted: dict, what: str = "predictions", foreign_ok: 
     """ValueError unless the root attributes of the existing h5 `path` equal `wanted` (compared as text). A missing
     key differs (but for ATTRIBUTE_DEFAULTS), except with `foreign_ok` (files without our attributes, e.g. written by
     hloc, are accepted): an evaluation's predictions are reused only by the run that made them, match-pairs extends
-    hloc's own files."""
+    hloc's own files. A path with no file yet passes."""
     if not Path(path).exists():
         return
     own = root_attrs(path)
