@@ -331,8 +331,8 @@ def match_pairs(pairs_path, image_dir, features_path, matches_path, matcher=None
                 threshold: float | None = None, matcher_name: str = "sam", features: str | None = None,
                 superpoint_weights: str | None = None, detection_threshold: float | None = None, device: str = "cpu",
                 progress: Progress | None = None, commit_interval: float = 30.0, feature_cache: int = 256,
-                dtype: str | None = None,
-                ray: str | None = None, ray_workers: int | None = None, ray_threads: int = 1) -> MatchPairsReport:
+                dtype: str | None = None, ray: str | None = None, ray_workers: int | None = None,
+                ray_threads: int = 1) -> MatchPairsReport:
     """Features and matches of every pair in `pairs_path` into hloc h5 files, resuming a previous run.
 
     `matcher` (a sam.matching.Matcher) is built from weights / max_keypoints / threshold / matcher_name (sam, or a
