@@ -88,6 +88,7 @@ def pose(
     extractor = build_extractor(feats, max_keypoints, str(superpoint_weights) if superpoint_weights else None,
                                 detection_threshold, as_matched=as_matched)
     require_descriptor_dim(extractor.descriptor_dim, m.input_dim, feats, f"matcher '{m.name}'")
+    detection = detection_threshold_attr(extractor)
     extraction = "as-matched" if as_matched else "long-side"
     skipped: list = []
     long_side = None if as_matched else (960 if resize is None else resize or None)
@@ -107,7 +108,7 @@ def pose(
         samples = reverse_samples(samples)
     attrs = {"sam_predictions": "sam-pose-predictions", "sam_matcher": matcher, "sam_pair_order": pair_order,
              "sam_matcher_info": json.dumps(m.info, sort_keys=True, default=str), "sam_features": feats,
-             "sam_max_keypoints": max_keypoints, "sam_detection_threshold": detection_threshold_attr(extractor),
+             "sam_max_keypoints": max_keypoints, "sam_detection_threshold": detection,
              "sam_long_side": long_side or 0, "sam_extraction": extraction, "sam_max_pairs": max_pairs or 0,
              "sam_source": json.dumps(source, sort_keys=True)}
     reuse = predictions is not None and predictions.exists()  # scored again: no image is read, no matcher runs
@@ -122,7 +123,7 @@ def pose(
         if not per_pair:  # inside the bar, so that it disappears and the error is the only line
             raise ValueError(f"no pair could be evaluated ({len(skipped)} skipped: {skipped[0][2] if skipped else 'none'})")
     settings = {"matcher": matcher, "matcher_info": m.info, "features": feats, "max_keypoints": max_keypoints,
-                "detection_threshold": detection_threshold_attr(extractor),
+                "detection_threshold": detection,
                 "image_long_side": long_side, "extraction": extraction, "pair_order": pair_order, "ransac": {"method": ransac, "threshold_px": ransac_threshold,
                                                          "confidence": confidence, "normalised_by": "mean focal",
                                                          "seeds": ransac_seeds},

@@ -18,15 +18,25 @@ def build_extractor(name: str = "rootsift", max_keypoints: int = 512, superpoint
     return AsMatched(ex) if as_matched else ex
 
 
+def detection_threshold_setting(extractor) -> tuple[str | None, float | None]:
+    """(name, value) of the score threshold an extractor detects at: SuperPoint's `keypoint_threshold`, the other
+    learned detectors' `detection_threshold`; (None, None) for SIFT, which has none."""
+    extractor = getattr(extractor, "inner", extractor)  # AsMatched
+    for key in ("detection_threshold", "keypoint_threshold"):
+        if hasattr(extractor, key):
+            return key, getattr(extractor, key)
+    return None, None
+
+
 def detection_threshold_attr(extractor) -> str:
     """The detection threshold an extractor runs at, as the h5 files record it: "default" at its class's default
     (what every file written before the attribute existed holds), else the value; SIFT has none ("default")."""
     import inspect
 
-    extractor = getattr(extractor, "inner", extractor)  # AsMatched
-    key = "keypoint_threshold" if hasattr(extractor, "keypoint_threshold") else "detection_threshold"
-    value = getattr(extractor, key, None)
-    param = inspect.signature(type(extractor).__init__).parameters.get(key)
+    key, value = detection_threshold_setting(extractor)
+    if key is None:
+        return "default"
+    param = inspect.signature(type(getattr(extractor, "inner", extractor)).__init__).parameters.get(key)
     if value is None or param is None or float(value) == float(param.default):
         return "default"
     return f"{float(value):g}"
@@ -55,4 +65,4 @@ def _extractor(name, max_keypoints, superpoint_weights, detection_threshold) -> 
     raise ValueError(f"unknown features '{name}': choose one of {', '.join(FEATURE_NAMES)}")
 
 
-__all__ = ["AsMatched", "Extractor", "Features", "SIFT", "build_extractor", "detection_threshold_attr", "extract_at_long_side", "to_gray", "FEATURE_NAMES", "DESCRIPTOR_DIMS"]
+__all__ = ["AsMatched", "Extractor", "Features", "SIFT", "build_extractor", "detection_threshold_attr", "detection_threshold_setting", "extract_at_long_side", "to_gray", "FEATURE_NAMES", "DESCRIPTOR_DIMS"]

@@ -212,6 +212,7 @@ def export_features(features: str, out, max_keypoints: int = 2048, detection_thr
                     progress=None, example_size=(320, 240)) -> dict:
     """Export the `features` extractor (aliked | superpoint) to the ONNX file `out` (H, W dynamic; metadata:
     sam.features, sam.max_keypoints, sam.detection_threshold, sam.outputs)."""
+    from ..features import detection_threshold_setting
     from .export import export_graph, require_onnx, save_model
 
     require_onnx("onnx", "onnxscript")
@@ -224,7 +225,7 @@ def export_features(features: str, out, max_keypoints: int = 2048, detection_thr
     image = torch.rand(1, 1, h, w, generator=g)
     H, W = torch.export.Dim("H", min=64, max=4096), torch.export.Dim("W", min=64, max=4096)
     proto = export_graph(graph, (image,), ["image"], FEATURE_OUTPUTS, {"image": {2: H, 3: W}})
-    threshold = getattr(ex, "detection_threshold", getattr(ex, "keypoint_threshold", None))
+    threshold = detection_threshold_setting(ex)[1]
     meta = {"sam.features": features, "sam.max_keypoints": str(max_keypoints), "sam.detection_threshold": str(threshold),
             "sam.inputs": "image", "sam.outputs": ",".join(FEATURE_OUTPUTS),
             "sam.input_layout": "gray [1, 1, H, W] float32 in [0, 1] (uint8 / 255), H and W >= 64"}
