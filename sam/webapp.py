@@ -23,6 +23,7 @@ import numpy as np
 import PIL.Image
 
 from .defaults import DEFAULT_MAX_KEYPOINTS
+from .features import detection_threshold_setting
 from .io.images import ImageError, decode_image
 from .io.weights import DEFAULT_WEIGHTS, weights_path
 from .matching import MAX_IMAGE_SIDE, Matcher
@@ -62,12 +63,14 @@ _MATCHERS_LOCK = threading.Lock()
 _OUT_DIR: Path | None = None
 
 
-def get_matcher(weights, max_keypoints: int, matcher: str = "sam", features: str | None = None) -> Matcher:
-    """One Matcher per (weights, max_keypoints, matcher, features), loaded on first use and kept."""
-    key = (str(weights_path(weights).resolve()) if matcher == "sam" else None, int(max_keypoints), matcher, features)
+def get_matcher(weights, max_keypoints: int, matcher: str = "sam", features: str | None = None,
+                detection_threshold: float | None = None) -> Matcher:
+    """One Matcher per (weights, max_keypoints, matcher, features, detection_threshold), loaded on first use and kept."""
+    key = (str(weights_path(weights).resolve()) if matcher == "sam" else None, int(max_keypoints), matcher, features,
+           detection_threshold)
     with _MATCHERS_LOCK:
         if key not in _MATCHERS:
-            _MATCHERS[key] = Matcher(key[0], key[1], matcher=matcher, features=features)
+            _MATCHERS[key] = Matcher(key[0], key[1], matcher=matcher, features=features, detection_threshold=key[4])
         return _MATCHERS[key]
 
 
@@ -112,13 +115,15 @@ def released_threshold(matcher: Matcher) -> float | None:
 def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
               match_threshold: float | None = None, ransac: str = "homography",
               ransac_threshold: float = RANSAC_DEFAULT_THRESHOLD["homography"], resize: int = 0,
-              save_format: str = "npz", weights=None, matcher: str = "SAM", features: str = "auto"):
+              save_format: str = "npz", weights=None, matcher: str = "SAM", features: str = "auto",
+              detection_threshold: float | None = None):
     """Match two image files and draw them.
 
     image0, image1: paths of the uploads. resize: long side in px that larger images are downscaled to before
     extraction (0 = the features' matching size, sam.matching.Matcher.long_side: 1024 px for learned features).
     matcher: a label of MATCHER_CHOICES (or its name); features: one of FEATURE_CHOICES. match_threshold: SAM's θ
-    (None: the weights' own, `released_threshold`; the peers keep theirs). Returns (matches picture
+    (None: the weights' own, `released_threshold`; the peers keep theirs). detection_threshold: the learned
+    detectors' score threshold (None: the detector's own, ALIKED 0.2; 0 keeps exactly max_keypoints). Returns (matches picture
     [H, W, 3] RGB, group picture [H, W', 3] RGB (None for matchers without groups), statistics dict, path of the
     saved matches).
     Bad input raises gr.Error (shown in the page); notices become gr.Info / gr.Warning.
@@ -146,9 +151,12 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
         raise gr.Error(f"RANSAC threshold must be positive, not {ransac_threshold}")
     if max_keypoints < 1:
         raise gr.Error(f"max keypoints must be at least 1, not {max_keypoints}")
+    detection_threshold = None if detection_threshold is None else float(detection_threshold)
+    if detection_threshold is not None and not 0.0 <= detection_threshold <= 1.0:
+        raise gr.Error(f"detection threshold must be in [0, 1] (empty: the detector's own), not {detection_threshold}")
     try:
         matcher = get_matcher(weights or DEFAULT_WEIGHTS, max_keypoints, matcher_name,
-                              None if features == "auto" else features)
+                              None if features == "auto" else features, detection_threshold)
         if matcher.model is None or match_threshold is None:  # a peer keeps its own threshold: None
             match_threshold = released_threshold(matcher)
         # matched from the files, decoded as samcli match / match-pairs decode them (the same matches everywhere);
@@ -179,7 +187,9 @@ def run_match(image0, image1, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
                            "ransac_threshold": ransac_threshold if ransac != "none" else None,
                            "resize": matcher.long_side(resize),
                            "weights": Path(matcher.weights).name if matcher.weights else "pretrained",
-                           "matcher": matcher_name, "features": matcher.features}
+                           "matcher": matcher_name, "features": matcher.features,
+                           # the score threshold the detector ran at (None for SIFT, which has none)
+                           "detection_threshold": detection_threshold_setting(matcher.extractor)[1]}
     # keypoints in group 0 (SAM only)
     stats["overlap_group"] = [int((result.groups0 == 0).sum()), int((result.groups1 == 0).sum())] if has_groups else None
     stats["image_size0"], stats["image_size1"] = list(result.image_size0), list(result.image_size1)
@@ -231,9 +241,9 @@ def build_demo(weights=None) -> gr.Blocks:
 
     def handler(image0, image1, max_keypoints=DEFAULT_MAX_KEYPOINTS, match_threshold=theta,
                 ransac="homography", ransac_threshold=RANSAC_DEFAULT_THRESHOLD["homography"], resize=0, save_format="npz",
-                matcher="SAM", features="auto"):
+                matcher="SAM", features="auto", detection_threshold=None):
         out = run_match(image0, image1, max_keypoints, match_threshold, ransac, ransac_threshold, resize, save_format,
-                        weights, matcher, features)
+                        weights, matcher, features, detection_threshold)
         return (*out, headline(out[2]))
 
     with gr.Blocks(title=TITLE, analytics_enabled=False, delete_cache=(3600, 3600)) as demo:
@@ -263,6 +273,11 @@ def build_demo(weights=None) -> gr.Blocks:
                                        label="Resize long side (px)",
                                        info="larger images are downscaled to it; 0 = the features' matching size "
                                             "(1024 px for learned features, 1600 for SIFT)")
+                    detection_threshold = gr.Number(None, minimum=0, maximum=1, step=0.05, label="Detection threshold",
+                                                    info="ALIKED / XFeat keypoint score threshold; empty = the "
+                                                         "detector's own (ALIKED 0.2); 0 keeps exactly Max keypoints "
+                                                         "(better homographies on blurred or dark images)",
+                                                    elem_id="detection-threshold")
                     save_format = gr.Radio(list(SAVE_FORMATS), value="npz", label="Download matches as")
                 run = gr.Button("Match", variant="primary", elem_id="run-button")
         summary_out = gr.Markdown("Upload two images, or click the example, then press **Match**.", elem_id="headline")
@@ -277,7 +292,7 @@ def build_demo(weights=None) -> gr.Blocks:
 
         ransac.change(on_ransac, ransac, ransac_threshold, api_visibility="private")
         run.click(handler, [image0, image1, max_keypoints, match_threshold, ransac, ransac_threshold, resize, save_format,
-                            matcher, features],
+                            matcher, features, detection_threshold],
                   [matches_out, groups_out, stats_out, file_out, summary_out], api_name="match", concurrency_limit=1)
     return demo
 

@@ -183,6 +183,27 @@ def test_handler_rejects_bad_input_with_gr_error(weights, tmp_path):
         run_match(str(IMG0), str(IMG1), weights=tmp_path / "missing.safetensors")
 
 
+def test_handler_detection_threshold_reaches_the_detector(weights, tmp_path):
+    """0 keeps exactly max keypoints in an image (ALIKED's top-k mode) that the detector's own 0.2 leaves short, a
+    lower one keeps more than 0.2; the statistics name the threshold run. SIFT has none and an out-of-range one is refused,
+    each as a gr.Error."""
+    blurred = tmp_path / "blurred.png"  # the blur leaves few peaks above 0.2
+    cv2.imwrite(str(blurred), cv2.GaussianBlur(cv2.imread(str(IMG0)), (0, 0), 6))
+    args = (str(blurred), str(IMG1), 1024, None, "none", 3.0, 0, "json", weights, "Mutual nearest neighbour", "aliked")
+    _, _, own, _ = run_match(*args)
+    _, _, top_k, _ = run_match(*args, 0.0)
+    _, _, low, _ = run_match(*args, 0.05)
+    assert own["keypoints0"] < low["keypoints0"] < top_k["keypoints0"] == 1024, (own, low, top_k)
+    assert top_k["keypoints1"] == 1024
+    assert [r["parameters"]["detection_threshold"] for r in (own, top_k, low)] == [0.2, 0.0, 0.05]
+    _, _, sift, _ = run_match(str(IMG0), str(IMG1), 128, 0.2, "none", 3.0, 0, "json", weights)
+    assert sift["parameters"]["detection_threshold"] is None
+    with pytest.raises(gr.Error, match="learned detectors .*rootsift has none"):
+        run_match(str(IMG0), str(IMG1), weights=weights, detection_threshold=0.5)
+    with pytest.raises(gr.Error, match="detection threshold must be in"):
+        run_match(str(IMG0), str(IMG1), weights=weights, detection_threshold=-0.1)
+
+
 def test_handler_notices_resize_and_no_keypoints(weights, tmp_path):
     big = tmp_path / "big.png"
     img = cv2.imread(str(IMG0))
@@ -326,6 +347,11 @@ def test_browser_upload_run_and_see_the_matches(served_app, tmp_path):
             page.wait_for_function("document.querySelector('#headline').innerText.includes('inliers')", timeout=30_000)
             data = page.request.get(urljoin(page.url, img.get_attribute("src"))).body()
             page.screenshot(path=str(tmp_path / "app.png"), full_page=True)
+            # the detection threshold of "More options" reaches the handler: RootSIFT (the tiny model's) has none
+            page.get_by_text("More options").first.click()
+            page.locator("#detection-threshold input").fill("0.5")
+            page.click("#run-button")
+            page.get_by_text("rootsift has none").first.wait_for(timeout=60_000)
         finally:
             browser.close()
     picture = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)

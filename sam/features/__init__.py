@@ -45,7 +45,7 @@ def detection_threshold_attr(extractor) -> str:
 def _extractor(name, max_keypoints, superpoint_weights, detection_threshold) -> Extractor:
     if name in ("rootsift", "sift"):
         if detection_threshold is not None:
-            raise ValueError(f"--detection-threshold is for the learned detectors (aliked, xfeat, superpoint), not {name}")
+            raise ValueError(f"a detection threshold is for the learned detectors (aliked, xfeat, superpoint): {name} has none")
         return SIFT(max_keypoints=max_keypoints, root=(name == "rootsift"))
     thr = {} if detection_threshold is None else {"detection_threshold": float(detection_threshold)}
     if name == "aliked":
