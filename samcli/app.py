@@ -16,7 +16,7 @@ def app(
     port: int = typer.Option(int(os.environ.get("GRADIO_SERVER_PORT", 7860)), "--port", help="Port ($GRADIO_SERVER_PORT or 7860)."),
     weights: Optional[Path] = typer.Option(None, "--weights", help="SAM weights: a .safetensors file or a shipped model's name."),
 ):
-    """Serve SAM's web app: two images in, matches and groups side by side (needs the [app] extra: gradio)."""
+    """Serve SAM's web app: two images in, matches and groups side by side (needs the \\[app] extra: gradio)."""
     from sam.io.weights import weights_path
 
     path = weights_path(weights)  # before gradio's import: a wrong name fails in a moment

@@ -6,7 +6,7 @@ from typing import Optional
 
 import typer
 
-from .common import console, err_console, user_errors
+from .common import console, labelled, user_errors
 
 
 def _int_list(text: str, what: str) -> list[int]:
@@ -33,7 +33,7 @@ def bench(
     flops: bool = typer.Option(True, "--flops/--no-flops", help="Count FLOPs (one extra forward per size)."),
     sinkhorn: bool = typer.Option(True, "--sinkhorn/--no-sinkhorn", help="Sinkhorn alone: log-space reference vs exp path."),
     weights: Optional[Path] = typer.Option(None, "--weights", help="Time these SAM weights (a .safetensors file or a shipped model's name) instead of the random paper-config SAM."),
-    runtime: str = typer.Option("torch", "--runtime", help="Comma-separated: torch (SAM's PyTorch rows of --matchers) | onnx (adds SAM on onnxruntime, fp32 and int8 dynamic quantization, with their agreement with PyTorch fp32; needs pip install 'sam-matcher[onnx]')."),
+    runtime: str = typer.Option("torch", "--runtime", help="Comma-separated: torch (SAM's PyTorch rows of --matchers) | onnx (adds SAM on onnxruntime, fp32 and int8 dynamic quantization, with their agreement with PyTorch fp32; needs pip install 'sam-matcher\\[onnx]')."),
     onnx_profile: bool = typer.Option(False, "--onnx-profile", help="With --runtime onnx: onnxruntime's profiler, the op types that take the time."),
     out: Optional[Path] = typer.Option(None, "--out", help="Write the full report as JSON."),
     markdown: Optional[Path] = typer.Option(None, "--markdown", help="Write the tables as Markdown."),
@@ -55,7 +55,7 @@ def bench(
                        batch_keypoints=batch_keypoints, e2e_keypoints=e2e_keypoints or None, flops=flops,
                        sinkhorn=sinkhorn, weights=weights, inputs=inputs, onnx_profile=onnx_profile,
                        runtimes=[r for r in runtime.replace(" ", "").split(",") if r],
-                       progress=lambda text: err_console.print(f"[dim]bench:[/] {text}", highlight=False))
+                       progress=lambda text: labelled("bench", text, "dim", highlight=False))
     text = format_report(report)
     console.print(text, highlight=False, soft_wrap=True)
     if out:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.text import Text
 
 from sam.cancel import Cancelled, cancel_requested, check_cancelled, request_cancel
 
@@ -19,8 +20,10 @@ RESIZE_HELP = ("Long side (px) images are extracted at (default: the features' m
 DETECTION_THRESHOLD_HELP = ("Score threshold of the learned detectors (default: each one's, ALIKED 0.2 as LightGlue's; "
                             "ALIKED 0: the strongest --max-keypoints, as many in every image).")
 
-console = Console(stderr=False)
-err_console = Console(stderr=True)
+# markup off: printed text holds paths and messages, and rich would read '[onnx]' or 'img[1].png' as style tags and
+# drop them; a styled label goes through `labelled`
+console = Console(stderr=False, markup=False)
+err_console = Console(stderr=True, markup=False)
 
 # Errors a user can cause; anything else is a bug and keeps its traceback.
 USER_ERRORS = (FileNotFoundError, FileExistsError, ValueError, KeyError, OSError, RuntimeError)
@@ -49,8 +52,13 @@ def install_signal_handlers() -> None:
     signal.signal(signal.SIGTERM, _on_sigterm)
 
 
+def labelled(label: str, text, style: str = "yellow", to: Console = err_console, **print_kwargs) -> None:
+    """'label: text' on stderr (or `to`), only the label styled; the text is printed as it is."""
+    to.print(Text.assemble((f"{label}:", style), " ", str(text)), **print_kwargs)
+
+
 def fail(message: str, code: int = 1):
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    labelled("error", message, "bold red", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
 
@@ -108,7 +116,8 @@ def progress_bar(**kwargs):
                 self.live.transient = True
             return super().__exit__(exc_type, exc, tb)
 
-    return _Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+    return _Progress(TextColumn("{task.description}", style="bold", markup=False), BarColumn(), MofNCompleteColumn(),
+                     TextColumn("{task.fields[info]}", markup=False),
                      TimeElapsedColumn(), TimeRemainingColumn(), console=err_console, **kwargs)
 
 

@@ -6,7 +6,7 @@ from typing import List, Optional
 
 import typer
 
-from .common import console, err_console, progress_bar, user_errors
+from .common import console, labelled, progress_bar, user_errors
 
 MATCHER_HELP = "sam | sam-nogroup | nn | nn-mutual | nn-ratio | lightglue | lightglue-full | xfeat-lighterglue"
 
@@ -32,7 +32,7 @@ def compact_table(title: str, names, n_text: int, text_width=(16, 6)):
 
 def _notices(report: dict):
     for n in report.get("notices", []):
-        err_console.print(f"[yellow]notice:[/] {n}")
+        labelled("notice", n)
 
 
 def homography_table(title: str, reports: list):
@@ -237,7 +237,7 @@ def efficiency(
         model, label = load_sam(weights or DEFAULT_WEIGHTS, device)[0], str(weights or DEFAULT_WEIGHTS)
     else:
         model, label = SAM(), "paper-size SAM (default config, random weights)"
-        err_console.print("[yellow]notice:[/] no weights given and none shipped: timing the paper-size model with random weights")
+        labelled("notice", "no weights given and none shipped: timing the paper-size model with random weights")
     with progress_bar() as bar:
         task = bar.add_task("efficiency", total=len(counts), info="")
         report = measure_efficiency(model, counts, repeats, warmup, device, progress=lambda n: bar.advance(task))

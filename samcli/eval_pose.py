@@ -6,7 +6,7 @@ from typing import Optional
 
 import typer
 
-from .common import DETECTION_THRESHOLD_HELP, console, err_console, parse_thetas, progress_bar, sweep_report_path, user_errors
+from .common import DETECTION_THRESHOLD_HELP, console, labelled, parse_thetas, progress_bar, sweep_report_path, user_errors
 
 
 @user_errors
@@ -135,7 +135,7 @@ def pose(
         for row, swept in zip(sweep_rows, pose_sweep_reports(settings, skipped, sweep_rows)):
             save_report(swept, sweep_report_path(out, row["theta"]))
     if skipped:
-        err_console.print(f"[yellow]warning:[/] skipped {len(skipped)} pairs with unreadable images (listed in the report)")
+        labelled("warning", f"skipped {len(skipped)} pairs with unreadable images (listed in the report)")
     s = report["summary"]
     auc = " / ".join(f"{v:.1f}" for v in s["auc"].values())
     approx = " / ".join(f"{v:.1f}" for v in s["approx_auc"].values())

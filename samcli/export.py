@@ -6,21 +6,19 @@ from typing import Optional
 
 import typer
 
-from .common import console, err_console, user_errors
+from .common import console, fail, labelled, user_errors
 
 app = typer.Typer(help="Export SAM to other runtimes.", no_args_is_help=True)
 
 
 def require_onnx_or_exit(*modules: str) -> None:
-    """The ONNX packages, or one line 'error: ... not installed: pip install 'sam-matcher[onnx]'' and exit 1 (printed
-    without rich markup, which would eat the '[onnx]')."""
+    """The ONNX packages, or one line 'error: ... not installed: pip install 'sam-matcher[onnx]'' and exit 1."""
     from sam.onnx.export import OnnxUnavailable, require_onnx
 
     try:
         require_onnx(*modules)
     except OnnxUnavailable as e:
-        err_console.print(f"error: {e}", markup=False, highlight=False, soft_wrap=True)
-        raise typer.Exit(1) from None
+        fail(str(e))
 
 FEATURES_HELP = ("Also export the weights' feature extractor (aliked, or superpoint with --superpoint-weights) to this "
                  "ONNX file: gray image [1, 1, H, W] in [0, 1] -> keypoints, scores, descriptors as extract() gives "
@@ -48,7 +46,7 @@ def onnx(
         raise ValueError(f"--out must end in .onnx, not '{out.suffix}'")
     if features_out is not None and features_out.suffix.lower() != ".onnx":
         raise ValueError(f"--features-out must end in .onnx, not '{features_out.suffix}'")
-    say = lambda text: err_console.print(f"[dim]export:[/] {text}", highlight=False)  # noqa: E731
+    say = lambda text: labelled("export", text, "dim", highlight=False)  # noqa: E731
     source = weights_path(weights)
     features = None
     if features_out is not None:  # refuse impossible feature exports before the long matcher export

@@ -8,10 +8,10 @@ import typer
 
 from sam.defaults import DEFAULT_MAX_KEYPOINTS, DRAWN_MATCHES
 
-from .common import DETECTION_THRESHOLD_HELP, RESIZE_HELP, console, err_console, user_errors
+from .common import DETECTION_THRESHOLD_HELP, RESIZE_HELP, console, labelled, user_errors
 
 RUNTIME_HELP = ("SAM's runtime: torch (default) | onnx (the exported graph on onnxruntime, fp32; exported once into "
-                "~/.cache/sam/onnx; needs pip install 'sam-matcher[onnx]').")
+                "~/.cache/sam/onnx; needs pip install 'sam-matcher\\[onnx]').")
 
 
 def prepare_runtime(runtime: str, weights) -> None:
@@ -30,7 +30,7 @@ def prepare_runtime(runtime: str, weights) -> None:
     path = weights_path(weights)
     if not cached_path(path).is_file():
         require_onnx_or_exit("onnx", "onnxscript")
-        err_console.print(f"[dim]onnx:[/] exporting {path.name} to {cached_path(path)} (once)", highlight=False)
+        labelled("onnx", f"exporting {path.name} to {cached_path(path)} (once)", "dim", highlight=False)
         cached_model(path)
 
 
@@ -77,7 +77,7 @@ def match(
                       matcher=matcher_name, detection_threshold=detection_threshold, dtype=dtype, runtime=runtime)
     result = matcher.match(img0, img1, resize, ransac, ransac_threshold, original_sizes=(size0, size1))
     for notice in result.notices:
-        err_console.print(f"[yellow]notice:[/] {notice}")
+        labelled("notice", notice)
     s = result.summary()
     table = Table(title=f"{image0.name} ↔ {image1.name} · {matcher_name} on {matcher.features}", show_header=False)
     table.add_row("keypoints", f"{s['keypoints0']} / {s['keypoints1']}")

@@ -8,7 +8,7 @@ import typer
 
 from sam.defaults import DEFAULT_MAX_KEYPOINTS
 
-from .common import DETECTION_THRESHOLD_HELP, RESIZE_HELP, console, err_console, progress_bar, user_errors
+from .common import DETECTION_THRESHOLD_HELP, RESIZE_HELP, console, labelled, progress_bar, user_errors
 from .match import RUNTIME_HELP, prepare_runtime
 from .reconstruct import RAY_HELP, RAY_THREADS_HELP, RAY_WORKERS_HELP
 
@@ -64,7 +64,7 @@ def match_pairs(
                      detection_threshold=detection_threshold, device=device,
                      progress=progress, dtype=dtype, ray=ray, ray_workers=ray_workers, ray_threads=ray_threads)
     for notice in report.notices:
-        err_console.print(f"[yellow]notice:[/] {notice}")
+        labelled("notice", notice)
     console.print(f"{report.pairs} pairs: {report.matched} matched, {report.inverted} from their reverse, "
                   f"{report.skipped} already in {matches}; features: {report.extracted} extracted, "
                   f"{report.reused_features} reused from {features}")

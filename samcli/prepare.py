@@ -6,7 +6,7 @@ from typing import List, Optional, Tuple
 
 import typer
 
-from .common import console, err_console, progress_bar, user_errors
+from .common import console, labelled, progress_bar, user_errors
 
 app = typer.Typer(help="Prepare datasets: homography pairs, MegaDepth indices, depth pairs, synthetic scenes, teacher labels.", no_args_is_help=True)
 
@@ -59,9 +59,9 @@ def homography(
                                     min_texture, split_seed, only_val, exclude_from, progress=lambda: bar.advance(task),
                                     as_matched=as_matched)
     if report["unreadable"]:
-        err_console.print(f"[yellow]warning:[/] skipped {len(report['unreadable'])} unreadable images")
+        labelled("warning", f"skipped {len(report['unreadable'])} unreadable images")
     if report["textureless"]:
-        err_console.print(f"[yellow]notice:[/] skipped {report['textureless']} photos with too little texture")
+        labelled("notice", f"skipped {report['textureless']} photos with too little texture")
     parts = [f"{k}: {v['pairs']} pairs" for k, v in report.items() if isinstance(v, dict)]
     console.print(f"{report['train_images']} train / {report['val_images']} val photos; " + ", ".join(parts))
 
@@ -108,13 +108,13 @@ def megadepth(
                                    on_start=lambda n: bar.update(task, total=n),
                                    progress=lambda name, k: bar.update(task, advance=1, info=f"{name}: {k} pairs"))
     for path, reason in report["skipped"][:5]:
-        err_console.print(f"[yellow]skipped:[/] {path} ({reason})", highlight=False)
+        labelled("skipped", f"{path} ({reason})", highlight=False)
     if len(report["skipped"]) > 5:
-        err_console.print(f"[yellow]skipped:[/] ... {len(report['skipped']) - 5} more images (listed in the index)")
+        labelled("skipped", f"... {len(report['skipped']) - 5} more images (listed in the index)")
     for name, reason in report["failed_scenes"]:
-        err_console.print(f"[yellow]scene skipped:[/] {name}: {reason}", highlight=False)
+        labelled("scene skipped", f"{name}: {reason}", highlight=False)
     if report["empty_scenes"]:
-        err_console.print(f"[yellow]notice:[/] no pair in the overlap range for {len(report['empty_scenes'])} scene(s)")
+        labelled("notice", f"no pair in the overlap range for {len(report['empty_scenes'])} scene(s)")
     console.print(f"{report['scenes']} scenes, {report['images']} images, {report['pairs']} pairs -> {out}")
     if features_cache is not None:
         with progress_bar() as bar:
@@ -150,7 +150,7 @@ def depth_pairs(
         task = bar.add_task("pairs", total=len(dataset), info="")
         report = write_depth_pairs(dataset, out, overwrite, progress=lambda: bar.advance(task))
     for i, reason in report["failed"][:5]:
-        err_console.print(f"[yellow]skipped:[/] pair {i} ({reason})", highlight=False)
+        labelled("skipped", f"pair {i} ({reason})", highlight=False)
     console.print(f"{report['pairs']} pairs -> {out}")
 
 
@@ -229,9 +229,9 @@ def capture_pairs(
         task = bar.add_task(f"capture pairs · {strength}", total=num_pairs, info="")
         report = write_capture_set(images, out, num_pairs, seed, strength, cfg, overwrite, progress=lambda: bar.advance(task))
     if report["unreadable"]:
-        err_console.print(f"[yellow]warning:[/] skipped {len(report['unreadable'])} unreadable images", highlight=False, soft_wrap=True)
+        labelled("warning", f"skipped {len(report['unreadable'])} unreadable images", highlight=False, soft_wrap=True)
     if report["too_small"] or report["duplicates"]:
-        err_console.print(f"[yellow]notice:[/] skipped {len(report['too_small'])} images under 640x480 and "
+        labelled("notice", f"skipped {len(report['too_small'])} images under 640x480 and "
                           f"{len(report['duplicates'])} copies of another (capture.json lists them)", highlight=False, soft_wrap=True)
     console.print(f"{report['pairs']} pairs of {report['photos']} photos -> {out}")
 
