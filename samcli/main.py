@@ -9,6 +9,26 @@ from . import eval_compare, eval_image_pairs, eval_pose
 from . import export as export_cli, pairs as pairs_cli, reconstruct
 
 app = typer.Typer(help="SAM: scene-aware feature matching.", no_args_is_help=True, pretty_exceptions_enable=False)
+
+
+def _print_version(value: bool):
+    if value:
+        import torch
+
+        from sam import __version__
+
+        from .common import console
+
+        console.print(f"samcli {__version__} (sam-matcher; torch {torch.__version__})")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+                                       help="Print the version and exit.")):
+    """SAM: scene-aware feature matching."""
+
+
 app.add_typer(prepare.app, name="prepare")
 app.command("train")(train.train)
 app.command("match")(match.match)

@@ -57,3 +57,14 @@ def test_error_names_a_path_with_brackets_as_it_is(tmp_path):
     proc = _samcli("match", missing, ROOT / "assets" / "graf3.png")
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines() == [f"error: image not found: {missing}"]
+
+
+def test_version_is_the_package_version():
+    import re
+
+    import sam
+
+    declared = re.search(r'^version = "([^"]+)"$', (ROOT / "pyproject.toml").read_text(), re.M).group(1)  # no tomllib on 3.10
+    proc = _samcli("--version")
+    assert proc.returncode == 0 and sam.__version__ == declared
+    assert proc.stdout.startswith(f"samcli {declared} (sam-matcher; torch ")
