@@ -343,7 +343,7 @@ class RayJob:
                     if name in cache:
                         cache.move_to_end(name)
                         return cache[name]
-                    a = cache[name] = hloc.read_feature_arrays(ff, name)
+                    a = cache[name] = hloc.read_feature_arrays(ff, name, upright=True)
                     counts[name] = len(a["keypoints"])
                     if len(cache) > feature_cache:
                         cache.popitem(last=False)

@@ -35,7 +35,7 @@ from .features import Features, detection_threshold_attr
 from .features.base import batch_input, require_descriptor_dim
 from .io import hloc
 from .io.atomic import remove_stale_temporaries
-from .io.images import decode_image
+from .io.images import decode_oriented
 from .io.weights import file_sha256
 from .matching import Matcher
 
@@ -218,12 +218,13 @@ def extract_image(matcher, path, resize) -> tuple[dict, bool]:
     """(hloc datasets of the image at `path`, whether it was downscaled): the one extraction of an image, in this
     process or in a Ray worker. ImageError for an unreadable image."""
     notices: list = []
-    image, size = decode_image(path)  # huge images: decoded reduced, keypoints in original px
+    # upright (EXIF orientation applied), huge images decoded reduced; stored in the file's own pixels (sam.io.hloc)
+    image, size, orientation = decode_oriented(path)
     feats = matcher.extract(image, resize, notices, size)
     input_dim = matcher_input_dim(matcher)
     if len(feats) and input_dim is not None:
         require_descriptor_dim(feats.descriptors.shape[1], input_dim, matcher.extractor.name, "the model")
-    return hloc.features_to_datasets(feats), bool(notices)
+    return hloc.features_to_datasets(feats, orientation), bool(notices)
 
 
 def resized_notice(report: MatchPairsReport, resized: int) -> None:
@@ -264,7 +265,7 @@ class FeatureCache:
         if name in self.items:
             self.items.move_to_end(name)
             return self.items[name]
-        feats = self.items[name] = Features(**hloc.read_feature_arrays(self.f, name))
+        feats = self.items[name] = Features(**hloc.read_feature_arrays(self.f, name, upright=True))
         if len(self.items) > self.size:
             self.items.popitem(last=False)
         return feats

@@ -142,15 +142,24 @@ def build_database(db_path: Path, image_dir: Path, names: list[str], pairs: list
                            options=pycolmap.ImageReaderOptions())
     db = pycolmap.Database.open(str(db_path))
     try:
-        ids = {image.name: image.image_id for image in db.read_all_images()}
+        images = {image.name: image for image in db.read_all_images()}
+        ids = {name: image.image_id for name, image in images.items()}
         missing = [n for n in names if n not in ids]
         if missing:
             raise ValueError(f"COLMAP did not import {len(missing)} image(s), e.g. {missing[0]} (see colmap.log)")
         keypoints = 0
         counts = {}
+        cameras = {c.camera_id: c for c in db.read_all_cameras()}
         with hloc.open_h5(features_path) as f:
             for n in names:
-                kp = hloc.read_feature_arrays(f, n)["keypoints"].astype(np.float64) + 0.5
+                arrays = hloc.read_feature_arrays(f, n)  # the file's pixels: the frame COLMAP reads
+                camera = cameras[images[n].camera_id]
+                if (camera.width, camera.height) != tuple(arrays["image_size"]):
+                    w, h = arrays["image_size"]
+                    raise ValueError(f"{n}: COLMAP reads a {camera.width}x{camera.height} image but {features_path.name} "
+                                     f"holds keypoints of a {w}x{h} one (written by a tool that turned it by its EXIF "
+                                     "orientation?)")
+                kp = arrays["keypoints"].astype(np.float64) + 0.5
                 db.write_keypoints(ids[n], kp.astype(np.float32))
                 counts[n] = len(kp)
                 keypoints += len(kp)

@@ -205,7 +205,7 @@ def score_image_pairs(pair_set: ImagePairSet, features_path, matches_path, thres
     with hloc.open_h5(features_path) as ff, hloc.open_h5(matches_path) as fm:
         for n0, n1 in pair_set.pairs:
             check_cancelled()
-            f0, f1 = hloc.read_feature_arrays(ff, n0), hloc.read_feature_arrays(ff, n1)
+            f0, f1 = hloc.read_feature_arrays(ff, n0, upright=True), hloc.read_feature_arrays(ff, n1, upright=True)
             kp0, kp1 = f0["keypoints"].astype(np.float64), f1["keypoints"].astype(np.float64)
             try:
                 m0, s0 = hloc.read_matches(fm, n0, n1, len(kp0))

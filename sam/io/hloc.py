@@ -3,7 +3,9 @@
 features.h5: one group per image name (names may contain '/': nested groups, as h5py paths) with
     keypoints (N, 2) float32, original-image pixels · descriptors (D, N) float32 · scores (N,) float32 ·
     image_size (2,) int (W, H); for SIFT also scales (N,) float32, the keypoint size in pixels, and oris (N,) float32,
-    the orientation in radians (the names of hloc's DoG features).
+    the orientation in radians (the names of hloc's DoG features). Pixels are those the file stores, the frame
+    COLMAP reads; an image with an EXIF orientation (sam.io.exif) other than 1 was extracted upright, and its
+    group also holds exif_orientation () int: `read_feature_arrays(..., upright=True)` gives the upright frame.
 matches.h5: one group per pair, `pair_name(name0, name1)` = name0 with '/' -> '-', '/', name1 with '/' -> '-',
     with matches0 (N0,) int32 (index into image 1's keypoints, -1 unmatched) · matching_scores0 (N0,) float32.
 
@@ -21,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import exif
 from .atomic import atomic_output
 
 REQUIRED_FEATURES = ("keypoints", "descriptors", "scores", "image_size")
@@ -143,15 +146,24 @@ def check_predictions(path, wanted: dict) -> None:
 
 
 # ---------------------------------------------------------------- features.h5
-def features_to_datasets(feats) -> dict:
-    """hloc datasets of one image (sam.features.Features or anything with its fields): descriptors stored (D, N)."""
-    out = {"keypoints": np.ascontiguousarray(feats.keypoints, np.float32).reshape(-1, 2),
+def features_to_datasets(feats, orientation: int = 1) -> dict:
+    """hloc datasets of one image (sam.features.Features or anything with its fields): descriptors stored (D, N).
+    `orientation`: the image's EXIF orientation; `feats` are of the upright image and are stored in the file's
+    pixels (keypoints, image_size, oris), with exif_orientation."""
+    keypoints = np.asarray(feats.keypoints, np.float32).reshape(-1, 2)
+    size = tuple(int(v) for v in feats.image_size)
+    stored = exif.stored_size(size, orientation)
+    out = {"keypoints": np.ascontiguousarray(exif.to_stored(keypoints, orientation, stored), np.float32),
            "descriptors": np.ascontiguousarray(np.asarray(feats.descriptors, np.float32).T),
            "scores": np.asarray(feats.scores, np.float32).reshape(-1),
-           "image_size": np.asarray(feats.image_size, np.int64).reshape(2)}
+           "image_size": np.asarray(stored, np.int64).reshape(2)}
     for key in SHAPE_FEATURES:
         if getattr(feats, key, None) is not None:
             out[key] = np.asarray(getattr(feats, key), np.float32).reshape(-1)
+    if orientation != 1:
+        if "oris" in out:
+            out["oris"] = exif.angles_to_stored(out["oris"], orientation)
+        out["exif_orientation"] = np.int64(orientation)
     return out
 
 
@@ -170,9 +182,10 @@ def feature_group_status(f, name: str) -> tuple[bool, int | None, int | None]:
     return True, int(kp[0]), int(desc[0])
 
 
-def read_feature_arrays(f, name: str) -> dict:
+def read_feature_arrays(f, name: str, upright: bool = False) -> dict:
     """The fields of sam.features.Features for `name` from an open features.h5 (descriptors back to [N, D],
-    float32): `Features(**read_feature_arrays(f, name))`."""
+    float32): `Features(**read_feature_arrays(f, name))`. In the file's pixels, or with `upright` in those of the
+    upright image the features were extracted from (what a matcher is given)."""
     valid, _, _ = feature_group_status(f, name)
     if not valid:
         raise H5FormatError(f"features of '{name}' in {f.filename} are missing or incomplete")
@@ -186,6 +199,14 @@ def read_feature_arrays(f, name: str) -> dict:
         if any(len(v) != len(out["keypoints"]) for v in shape.values()):
             raise H5FormatError(f"scales / oris of '{name}' in {f.filename} do not have one value per keypoint")
         out.update(shape)
+    orientation = int(g["exif_orientation"][()]) if "exif_orientation" in g else 1
+    if upright and orientation != 1:
+        if orientation not in exif.ORIENTATIONS:
+            raise H5FormatError(f"exif_orientation of '{name}' in {f.filename} is {orientation}, not one of 1-8")
+        out["keypoints"] = exif.to_upright(out["keypoints"], orientation, out["image_size"])
+        out["image_size"] = exif.upright_size(out["image_size"], orientation)
+        if "oris" in out:
+            out["oris"] = exif.angles_to_upright(out["oris"], orientation)
     return out
 
 

@@ -21,6 +21,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .exif import read_orientation, upright_image, upright_size
+
 IMAGE_EXTENSIONS = {".jpg", ".jpeg", ".png", ".ppm", ".pgm", ".bmp", ".tif", ".tiff", ".webp"}
 MAX_PIXELS = 256_000_000     # refused before decoding: e.g. 16000x16000 (decompression bombs are far larger)
 REDUCE_PIXELS = 64_000_000   # decode_image's default: larger images are decoded at reduced size
@@ -138,9 +140,19 @@ def _refuse_too_large(size: tuple[int, int], path) -> None:
 
 
 def decode_image(path, grayscale: bool = True, max_pixels: int | None = REDUCE_PIXELS) -> tuple[np.ndarray, tuple[int, int]]:
-    """(uint8 image (gray or BGR), original (W, H)). An image over `max_pixels` (by its header) is decoded at
-    the smallest of 1/2, 1/4, 1/8 of its size that fits (None: always full size). Raises ImageError for
-    missing, empty, corrupt, truncated or non-image files and for images over MAX_PIXELS."""
+    """(uint8 image (gray or BGR), original (W, H)), upright: turned by its EXIF orientation as a viewer shows it
+    (`decode_oriented` also gives the orientation). An image over `max_pixels` (by its header) is decoded at the
+    smallest of 1/2, 1/4, 1/8 of its size that fits (None: always full size). Raises ImageError for missing,
+    empty, corrupt, truncated or non-image files and for images over MAX_PIXELS."""
+    img, size, _ = decode_oriented(path, grayscale, max_pixels)
+    return img, size
+
+
+def decode_oriented(path, grayscale: bool = True,
+                    max_pixels: int | None = REDUCE_PIXELS) -> tuple[np.ndarray, tuple[int, int], int]:
+    """`decode_image`'s (upright image, upright original (W, H)) and the file's EXIF orientation (1-8, sam.io.exif):
+    the stored pixels are decoded with OpenCV told to ignore the tag, then turned by sam.io.exif, so the pixels
+    and the keypoint mapping of sam.io.exif.to_stored agree by construction."""
     path = Path(path)
     if not path.is_file():
         raise ImageError(f"image not found: {path}")
@@ -154,7 +166,7 @@ def decode_image(path, grayscale: bool = True, max_pixels: int | None = REDUCE_P
     if header is not None and max_pixels:
         while factor < 8 and header[0] * header[1] / factor**2 > max_pixels:
             factor *= 2
-    flag = _REDUCED[factor][0 if grayscale else 1]
+    flag = _REDUCED[factor][0 if grayscale else 1] | cv2.IMREAD_IGNORE_ORIENTATION
     messages: list[str] = []
     with _native_stderr(messages):
         try:
@@ -166,7 +178,8 @@ def decode_image(path, grayscale: bool = True, max_pixels: int | None = REDUCE_P
         raise ImageError(f"not a readable image: {path}{_decoder_reason(messages)}")
     size = _original_size(header, img, factor)
     _refuse_too_large(size, path)  # formats whose header we do not parse
-    return img, size
+    orientation = read_orientation(path)
+    return upright_image(img, orientation), upright_size(size, orientation), orientation
 
 
 def read_image(path, grayscale: bool = True) -> np.ndarray:
