@@ -20,7 +20,7 @@ def image_pairs(
     out: Path = typer.Option(..., "--out", help="JSON report (summary and per-pair rows)."),
     matcher: str = typer.Option("sam", "--matcher", help=MATCHER_HELP),
     weights: Optional[Path] = typer.Option(None, "--weights", help="SAM weights: a .safetensors file or a shipped name (sam_aliked, the default; sam_sift)."),
-    features: Optional[str] = typer.Option(None, "--features", help="rootsift | sift | aliked | xfeat | superpoint (default: what the weights or the peer were trained on, else rootsift)."),
+    features: Optional[str] = typer.Option(None, "--features", help="rootsift | sift | aliked | aliked-n16rot | xfeat | superpoint (default: what the weights or the peer were trained on, else rootsift)."),
     max_keypoints: int = typer.Option(DEFAULT_MAX_KEYPOINTS, "--max-keypoints", min=1, help="Keypoints per image (default: match-pairs' default)."),
     resize: Optional[int] = typer.Option(None, "--resize", min=0, help=RESIZE_HELP),
     threshold: Optional[float] = typer.Option(None, "--threshold", min=0.0, max=1.0, help="Match threshold θ (SAM) or filter threshold (LightGlue)."),

@@ -18,7 +18,7 @@ def pose(
     out: Path = typer.Option(..., "--out", help="Report (.json)."),
     matcher: str = typer.Option("sam", "--matcher", help="sam | nn | nn-mutual | nn-ratio | lightglue | lightglue-full | xfeat-lighterglue (| sam-nogroup)."),
     weights: Optional[Path] = typer.Option(None, "--weights", help="SAM weights (default: the shipped ones)."),
-    features: Optional[str] = typer.Option(None, "--features", help="rootsift | sift | aliked | xfeat | superpoint (default: the matcher's own, else rootsift)."),
+    features: Optional[str] = typer.Option(None, "--features", help="rootsift | sift | aliked | aliked-n16rot | xfeat | superpoint (default: the matcher's own, else rootsift)."),
     superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights"),
     detection_threshold: Optional[float] = typer.Option(None, "--detection-threshold", min=0.0, help=DETECTION_THRESHOLD_HELP),
     max_keypoints: Optional[int] = typer.Option(None, "--max-keypoints", min=1, help="Keypoints per image (default: 1024; "

@@ -50,7 +50,7 @@ def match(
     draw_all: bool = typer.Option(False, "--draw-all", help=f"Draw every match, not only the {DRAWN_MATCHES} most confident (statistics and --save keep all)."),
     superpoint_weights: Optional[Path] = typer.Option(None, "--superpoint-weights"),
     matcher_name: str = typer.Option("sam", "--matcher", help="sam | lightglue | lightglue-full | xfeat-lighterglue | nn | nn-mutual | nn-ratio"),
-    features: Optional[str] = typer.Option(None, "--features", help="rootsift | sift | aliked | xfeat | superpoint (default: what the matcher was trained on)."),
+    features: Optional[str] = typer.Option(None, "--features", help="rootsift | sift | aliked | aliked-n16rot | xfeat | superpoint (default: what the matcher was trained on)."),
     detection_threshold: Optional[float] = typer.Option(None, "--detection-threshold", min=0.0, help=DETECTION_THRESHOLD_HELP),
     dtype: Optional[str] = typer.Option(None, "--dtype", help="SAM's network dtype: auto (default) | float32 (the reference) | bfloat16."),
     runtime: str = typer.Option("torch", "--runtime", help=RUNTIME_HELP),

@@ -19,7 +19,7 @@ pytestmark = pytest.mark.skipif(not all(importlib.util.find_spec(p) for p in ("k
                                 reason="the learned-features extra is not installed")
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets"
-LEARNED = ("aliked", "xfeat")
+LEARNED = ("aliked", "aliked-n16rot", "xfeat")
 
 
 @pytest.fixture(scope="module")
@@ -95,6 +95,17 @@ def test_lightglue_beats_aliked_mutual_nn_on_graf():
     # one MAGSAC fit's corner error swings with the match set (1.9 px before the reference ALIKED detection, 5.3
     # after, with the same 323 correct matches at a higher precision): a usable homography, not a figure
     assert rows["lightglue"]["corner_error"] < 10.0, rows
+
+
+def test_rotation_augmented_aliked_is_features_of_their_own(graf, extractors):
+    """aliked-n16rot (the wheel's rotation-augmented ALIKED) describes the same points otherwise than aliked, so it
+    carries its own name into files and weights, and the shipped SAM-ALIKED refuses it."""
+    rot, ref = extractors["aliked-n16rot"], extractors["aliked"]
+    assert (rot.name, ref.name) == ("aliked-n16rot", "aliked")
+    f = ref.extract(graf)
+    assert np.mean(np.sum(rot.describe(graf, f.keypoints) * f.descriptors, axis=1)) < 0.9
+    with pytest.raises(ValueError, match="trained on aliked features, not aliked-n16rot"):
+        Matcher(features="aliked-n16rot")
 
 
 def test_peer_refuses_weights_and_wrong_descriptor_size():

@@ -169,6 +169,8 @@ class ALIKEDExtractor(NetworkExtractor):
             raise ValueError(f"unknown ALIKED model '{model_name}': one of {', '.join(MODELS)}")
         if detection not in DETECTIONS:
             raise ValueError(f"unknown ALIKED detection '{detection}': one of {', '.join(DETECTIONS)}")
+        # the features' name in files and weights: the packaged model is "aliked", the others by their own name
+        self.name = "aliked" if model_name == PACKAGED_MODEL else model_name
         self.max_keypoints, self.detection_threshold = int(max_keypoints), float(detection_threshold)
         self.nms_radius, self.upsample, self.detection = int(nms_radius), bool(upsample), detection
         self.device = torch.device(device)
