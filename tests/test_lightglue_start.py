@@ -160,5 +160,5 @@ def test_lightglue_start_command_writes_loadable_weights(tmp_path, lightglue):
     assert meta["features"] == "rootsift" and model.conf["match_threshold"] == 0.3
     r = CliRunner().invoke(app, ["lightglue-start", "--dustbin", "7", "--features", "xfeat", "--out", str(tmp_path / "x.safetensors")])
     assert r.exit_code == 1 and r.stderr.strip().splitlines() == [
-        "error: features 'xfeat': a LightGlue start takes 128-d descriptors (rootsift, sift, aliked)"], r.stderr
+        "error: features 'xfeat': a LightGlue start takes 128-d descriptors (rootsift, sift, aliked, aliked-n16rot)"], r.stderr
     assert not (tmp_path / "x.safetensors").exists()

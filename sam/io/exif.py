@@ -28,13 +28,17 @@ _LINEAR = {1: ((1, 0), (0, 1)), 2: ((-1, 0), (0, 1)), 3: ((-1, 0), (0, -1)), 4: 
 def read_orientation(path) -> int:
     """The EXIF orientation (1-8) of an image file; 1 when it has none, an invalid one, or Pillow cannot parse it
     (the decoder decides about the file itself)."""
+    import warnings
+
     import PIL.Image
 
     try:
-        with PIL.Image.open(Path(path)) as im:
-            value = int(im.getexif().get(EXIF_ORIENTATION_TAG, 1))
+        with warnings.catch_warnings():  # only the header is read: Pillow's decompression-bomb warning does not apply
+            warnings.simplefilter("ignore", PIL.Image.DecompressionBombWarning)
+            with PIL.Image.open(Path(path)) as im:
+                value = int(im.getexif().get(EXIF_ORIENTATION_TAG, 1))
     except Exception:  # noqa: BLE001 - any unreadable header means "no orientation"; decoding reports the file
-        return 1
+        return 1  # (also an image over twice Pillow's pixel limit, ~179 Mpx: it is matched as stored)
     return value if value in ORIENTATIONS else 1
 
 
