@@ -119,8 +119,7 @@ def _decoder_reason(messages: list[str]) -> str:
 
 
 def _original_size(header: tuple[int, int] | None, decoded: np.ndarray, factor: int) -> tuple[int, int]:
-    """(W, H) of the full-size image that `decoded` (reduced by `factor`) comes from; handles EXIF-rotated JPEGs,
-    whose header size is before rotation."""
+    """(W, H) of the full-size stored image that `decoded` (its stored pixels, reduced by `factor`) comes from."""
     h, w = decoded.shape[:2]
     if factor == 1 or header is None:
         return w * factor, h * factor
@@ -128,8 +127,6 @@ def _original_size(header: tuple[int, int] | None, decoded: np.ndarray, factor: 
     fits = lambda a, b: abs(a / factor - b) <= 1
     if fits(W, w) and fits(H, h):
         return W, H
-    if fits(H, w) and fits(W, h):
-        return H, W
     return w * factor, h * factor
 
 
