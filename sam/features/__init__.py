@@ -50,9 +50,10 @@ def _extractor(name, max_keypoints, superpoint_weights, detection_threshold) -> 
         return SIFT(max_keypoints=max_keypoints, root=(name == "rootsift"))
     thr = {} if detection_threshold is None else {"detection_threshold": float(detection_threshold)}
     if name in ("aliked", "aliked-n16rot"):
-        from .aliked import ALIKEDExtractor
+        from .aliked import PACKAGED_MODEL, ALIKEDExtractor
 
-        return ALIKEDExtractor(max_keypoints, model_name="aliked-n16" if name == "aliked" else name, **thr)
+        # "aliked" names the packaged network (ALIKEDExtractor.name maps it back), the others go by their own name
+        return ALIKEDExtractor(max_keypoints, model_name=PACKAGED_MODEL if name == "aliked" else name, **thr)
     if name == "xfeat":
         from .xfeat import XFeatExtractor
 
